@@ -1,0 +1,91 @@
+"""A rig: the arm, hand and operator devices of one preset, connected in the right order.
+
+``Rig(loaded, sim=True)`` runs every real driver against the wire-level simulators of
+``teledex.hardware.sim.backend``. Closing always holds the robot first (the safe stop).
+"""
+
+from __future__ import annotations
+
+from types import TracebackType
+from typing import Any, Self
+
+from teledex.hardware import registry
+from teledex.presets.loader import LoadedPreset
+
+
+class Rig:
+    def __init__(self, loaded: LoadedPreset, sim: bool = False, physics: str = "pybullet") -> None:
+        from teledex.hardware.sim.backend import SimBackend
+
+        self.loaded = loaded
+        p = loaded.preset
+        self.backend = SimBackend(p, physics=physics) if sim else None
+        rw = self.backend.rewrite if self.backend else (lambda c: c)
+        self.arm_cfg = rw(p.arm)
+        self.hand_cfg = rw(p.hand)
+        self.leader_cfg = rw(p.operator.arm)
+        self.glove_cfg = rw(p.operator.hand)
+        self.arm: Any = registry.build(self.arm_cfg, "arm")
+        self.hand: Any = registry.build(self.hand_cfg, "hand")
+        self.operators: dict[str, Any] = {}
+        if self.leader_cfg is not None:
+            self.operators["arm"] = registry.build(self.leader_cfg, "leader")
+        if self.glove_cfg is not None:
+            self.operators["hand"] = registry.build(self.glove_cfg, "glove")
+        self._open: list[Any] = []
+
+    @property
+    def robot(self) -> dict[str, Any]:
+        return {"arm": self.arm, "hand": self.hand}
+
+    def connect(self) -> None:
+        try:
+            if self.backend is not None:
+                self.backend.start_world()
+                self.backend.start_robot_sims(self.arm_cfg, self.hand_cfg)
+            for dev in (self.arm, self.hand, *self.operators.values()):
+                dev.connect()
+                self._open.append(dev)
+            if self.backend is not None:
+                self.backend.start_operator_sims(
+                    self.leader_cfg, self.operators.get("arm"), self.glove_cfg, self.operators.get("hand")
+                )
+            for dev in self.operators.values():
+                wait_first = getattr(dev, "wait_first", None)
+                if wait_first is not None:
+                    wait_first(max(1.0, 4 * getattr(dev, "timeout_s", 0.25)))
+        except BaseException:
+            self.close()
+            raise
+
+    def hold(self) -> None:
+        """Hold the robot where it is (never cuts power)."""
+        for dev in (self.arm, self.hand):
+            if dev in self._open:
+                dev.hold()
+
+    def close(self) -> None:
+        errors: list[BaseException] = []
+        try:
+            self.hold()
+        except Exception as exc:  # keep closing; report after
+            errors.append(exc)
+        while self._open:
+            dev = self._open.pop()
+            try:
+                dev.close()
+            except Exception as exc:
+                errors.append(exc)
+        if self.backend is not None:
+            self.backend.stop()
+        if errors:
+            raise errors[0]
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

@@ -1,0 +1,114 @@
+"""``--sim``: the far side of every driver, simulated on this machine.
+
+For each preset block the backend rewrites the transport to a private python-can virtual
+channel (or an ephemeral UDP port) and starts the matching wire-level simulator, backed by
+one PyBullet world. The drivers themselves are the real ones, unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import uuid
+from typing import Any
+
+from teledex.presets.schema import Preset
+
+
+class SimBackend:
+    """Owns the simulated world and the protocol simulators of one rig.
+
+    ``physics``: "pybullet" (the shared world; default) or "kinematic" (first-order joint
+    models, no physics engine: for fast tests of the wire path only).
+    """
+
+    def __init__(self, preset: Preset, physics: str = "pybullet", realtime: bool = True) -> None:
+        if physics not in ("pybullet", "kinematic"):
+            raise ValueError(f"physics must be 'pybullet' or 'kinematic', not {physics!r}")
+        self.preset = preset
+        self.physics = physics
+        self.realtime = realtime
+        self.token = uuid.uuid4().hex[:8]
+        self.world: Any = None
+        self._sims: list[Any] = []
+
+    # -- transport rewriting -----------------------------------------------------------------
+    def channel(self, name: str) -> str:
+        return f"teledex-sim-{self.token}-{name}"
+
+    def rewrite(self, cfg: Any) -> Any:
+        """The preset block as the driver should see it in simulation."""
+        if cfg is None:
+            return None
+        if hasattr(cfg, "bus"):
+            bus = dataclasses.replace(cfg.bus, interface="virtual", channel=self.channel(cfg.bus.channel))
+            return dataclasses.replace(cfg, bus=bus)
+        if getattr(cfg, "type", None) == "udexreal_glove":
+            return dataclasses.replace(cfg, host="127.0.0.1", port=0)
+        return cfg
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start_world(self) -> None:
+        if self.physics != "pybullet" or self.world is not None:
+            return
+        from teledex.hardware.sim.world import SimWorld
+
+        hand = self.preset.hand
+        self.world = SimWorld(
+            scene=self.preset.sim.scene,
+            physics_hz=self.preset.sim.physics_hz,
+            hand_model=f"linkerhand_{hand.model.lower()}_{hand.side}",
+            realtime=self.realtime,
+        )
+        self.world.start()
+
+    def _plant(self, group: str) -> Any:
+        if self.world is None:
+            return None  # the simulator's own kinematic plant
+        return self.world.arm_plant() if group == "arm" else self.world.hand_plant()
+
+    def start_robot_sims(self, arm_cfg: Any, hand_cfg: Any) -> None:
+        """Start the arm and hand simulators (before the drivers connect: they enable on connect)."""
+        from teledex.hardware.arms.piper_sim import PiperSimulator
+        from teledex.hardware.hands.linkerhand_sim import LinkerHandSimulator
+
+        arm_sim = PiperSimulator(arm_cfg.bus.channel, interface="virtual", plant=self._plant("arm"))
+        arm_sim.start()
+        self._sims.append(arm_sim)
+        hand_sim = LinkerHandSimulator(
+            hand_cfg.bus.channel, interface="virtual", model=hand_cfg.model, side=hand_cfg.side,
+            plant=self._plant("hand"),
+        )
+        hand_sim.start()
+        self._sims.append(hand_sim)
+
+    def start_operator_sims(self, leader_cfg: Any, leader: Any, glove_cfg: Any, glove: Any) -> None:
+        """Start the operator replays (after the drivers bound their sockets)."""
+        from teledex.hardware.sim.clips import load_clip
+
+        if leader_cfg is not None:
+            from teledex.hardware.arms.piper_sim import PiperLeaderSimulator
+
+            sim = PiperLeaderSimulator(leader_cfg.bus.channel, clip=load_clip(leader_cfg.sim_clip), interface="virtual")
+            sim.start()
+            self._sims.append(sim)
+        if glove_cfg is not None:
+            from teledex.hardware.devices.glove_udexreal_sim import GloveSimulator
+
+            clip_name = glove_cfg.sim_clip or f"glove_open_close_{glove_cfg.side}"
+            gsim = GloveSimulator("127.0.0.1", glove.port, clip=load_clip(clip_name), side=glove_cfg.side)
+            gsim.start()
+            self._sims.append(gsim)
+
+    def simulators(self) -> list[Any]:
+        return list(self._sims)
+
+    def stop(self) -> None:
+        while self._sims:
+            sim = self._sims.pop()
+            try:
+                sim.stop()
+            except Exception:  # stopping must go on for the others
+                pass
+        if self.world is not None:
+            self.world.stop()
+            self.world = None

@@ -1,0 +1,396 @@
+"""Preset schema: frozen dataclasses, one per device ``type``, and the strict parser.
+
+A preset is YAML. Unknown keys, wrong types, missing fields and bad values raise
+``PresetError(file, dotted.field, why, allowed)``. Units are in the field names.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+from teledex.hardware.errors import PresetError
+
+# ---------------------------------------------------------------------------------------------
+# Device blocks. Each has a ``type`` literal used to pick the dataclass.
+
+
+@dataclass(frozen=True)
+class CanBus:
+    """python-can transport. ``interface`` socketcan on real hardware; ``virtual`` in simulation."""
+
+    channel: str
+    interface: Literal["socketcan", "virtual", "pcan", "slcan", "kvaser", "gs_usb"] = "socketcan"
+    bitrate: int = 1_000_000
+
+
+@dataclass(frozen=True)
+class PiperArmConfig:
+    """Agilex Piper 6-DoF arm + gripper over CAN (0.001 deg joint units on the wire)."""
+
+    type: Literal["piper"]
+    bus: CanBus
+    speed_percent: int = 50
+    max_step_rad: float = 0.05
+    max_step_gripper_m: float = 0.005
+    enable_timeout_s: float = 3.0
+    feedback_timeout_s: float = 0.25
+
+    def check(self, f: _Ctx) -> None:
+        f.range("speed_percent", self.speed_percent, 1, 100)
+        f.range("max_step_rad", self.max_step_rad, 1e-4, 0.5)
+        f.range("max_step_gripper_m", self.max_step_gripper_m, 1e-5, 0.07)
+        f.range("enable_timeout_s", self.enable_timeout_s, 0.05, 60.0)
+        f.range("feedback_timeout_s", self.feedback_timeout_s, 0.005, 10.0)
+
+
+@dataclass(frozen=True)
+class LinkerHandConfig:
+    """LinkerHand over CAN (ID 0x27 right / 0x28 left, positions 0-255)."""
+
+    type: Literal["linkerhand"]
+    model: Literal["O6", "L10", "L20"]
+    side: Literal["right", "left"]
+    bus: CanBus
+    poll_hz: float = 60.0
+    speed_raw: int = 255
+    torque_raw: int = 255
+    max_step_rad: float = 0.08
+    timeout_s: float = 0.25
+
+    def check(self, f: _Ctx) -> None:
+        f.range("poll_hz", self.poll_hz, 1.0, 500.0)
+        f.range("speed_raw", self.speed_raw, 1, 255)
+        f.range("torque_raw", self.torque_raw, 1, 255)
+        f.range("max_step_rad", self.max_step_rad, 1e-4, 1.0)
+        f.range("timeout_s", self.timeout_s, 0.005, 10.0)
+
+
+@dataclass(frozen=True)
+class PiperLeaderConfig:
+    """A Piper in teaching-input (leader) mode, read from the control frames it transmits."""
+
+    type: Literal["piper_leader"]
+    bus: CanBus
+    timeout_s: float = 0.25
+    sim_clip: str = "piper_reach_grasp"
+
+    def check(self, f: _Ctx) -> None:
+        f.range("timeout_s", self.timeout_s, 0.005, 10.0)
+
+
+@dataclass(frozen=True)
+class UdexRealGloveConfig:
+    """UdexReal glove via the HandDriver app's UDP JSON stream (24 angles per hand, deg)."""
+
+    type: Literal["udexreal_glove"]
+    side: Literal["right", "left"]
+    host: str = "127.0.0.1"
+    port: int = 9762
+    device_name: str | None = None
+    timeout_s: float = 0.25
+    sim_clip: str | None = None
+
+    def check(self, f: _Ctx) -> None:
+        f.range("port", self.port, 0, 65535)
+        f.range("timeout_s", self.timeout_s, 0.005, 10.0)
+
+
+@dataclass(frozen=True)
+class RealSenseConfig:
+    """Intel RealSense colour (+ depth) stream."""
+
+    type: Literal["realsense"]
+    model: Literal["D455", "D405", "D435"] = "D455"
+    serial: str | None = None
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    depth: bool = False
+
+    def check(self, f: _Ctx) -> None:
+        f.range("width", self.width, 16, 3840)
+        f.range("height", self.height, 16, 2160)
+        f.range("fps", self.fps, 1, 120)
+
+
+@dataclass(frozen=True)
+class SimCameraConfig:
+    """A camera rendered from the PyBullet world (CPU renderer)."""
+
+    type: Literal["sim"]
+    view: Literal["top", "front", "wrist"] = "top"
+    width: int = 320
+    height: int = 240
+    fps: int = 30
+
+    def check(self, f: _Ctx) -> None:
+        f.range("width", self.width, 16, 1920)
+        f.range("height", self.height, 16, 1080)
+        f.range("fps", self.fps, 1, 60)
+
+
+ArmConfig = PiperArmConfig
+HandConfig = LinkerHandConfig
+OperatorArmConfig = PiperLeaderConfig
+OperatorHandConfig = UdexRealGloveConfig
+CameraConfig = Union[RealSenseConfig, SimCameraConfig]  # noqa: UP007  (discriminated by `type`)
+
+# ---------------------------------------------------------------------------------------------
+# Mapping, control, record, sim.
+
+
+@dataclass(frozen=True)
+class ArmJointMap:
+    """Leader joint -> robot joint: ``q_robot = offset + scale * q_leader`` (units of the joint)."""
+
+    scale: tuple[float, ...] = ()
+    offset: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class GloveChannelMap:
+    """One robot hand joint from one glove channel: ``in_deg`` [a, b] maps linearly onto ``out_rad``."""
+
+    channel: str
+    in_deg: tuple[float, float]
+    out_rad: tuple[float, float]
+
+    def check(self, f: _Ctx) -> None:
+        if self.in_deg[0] == self.in_deg[1]:
+            f.fail("in_deg", "the two ends must differ")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    arm: ArmJointMap = ArmJointMap()
+    hand: dict[str, GloveChannelMap] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class OperatorConfig:
+    arm: OperatorArmConfig | None = None
+    hand: OperatorHandConfig | None = None
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    mode: Literal["joint_map", "hybrid"]
+    rate_hz: float = 100.0
+
+    def check(self, f: _Ctx) -> None:
+        f.range("rate_hz", self.rate_hz, 1.0, 1000.0)
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    rate_hz: float = 30.0
+    codec: Literal["libx264"] = "libx264"
+    crf: int = 23
+
+    def check(self, f: _Ctx) -> None:
+        f.range("rate_hz", self.rate_hz, 1.0, 240.0)
+        f.range("crf", self.crf, 0, 51)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    scene: Literal["bottle_peg_in_hole", "cube_assembly"] = "bottle_peg_in_hole"
+    physics_hz: float = 240.0
+    cameras: dict[str, SimCameraConfig] = field(default_factory=dict)
+
+    def check(self, f: _Ctx) -> None:
+        f.range("physics_hz", self.physics_hz, 60.0, 2000.0)
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    arm: ArmConfig
+    hand: HandConfig
+    operator: OperatorConfig
+    control: ControlConfig
+    description: str = ""
+    cameras: dict[str, CameraConfig] = field(default_factory=dict)
+    mapping: MappingConfig = MappingConfig()
+    record: RecordConfig = RecordConfig()
+    sim: SimConfig = SimConfig()
+
+    def check(self, f: _Ctx) -> None:
+        if self.control.mode == "joint_map":
+            if self.operator.arm is None and self.operator.hand is None:
+                f.fail("operator", "joint_map mode needs operator.arm and/or operator.hand")
+            if self.operator.hand is not None and not self.mapping.hand:
+                f.fail("mapping.hand", "a glove operator needs a channel map (robot joint -> glove channel)")
+
+
+# ---------------------------------------------------------------------------------------------
+# The strict parser.
+
+
+class _Ctx:
+    """Where we are in the document, for error messages."""
+
+    def __init__(self, file: str, path: str) -> None:
+        self.file = file
+        self.path = path
+
+    def sub(self, key: str | int) -> _Ctx:
+        if isinstance(key, int):
+            return _Ctx(self.file, f"{self.path}[{key}]")
+        return _Ctx(self.file, f"{self.path}.{key}" if self.path else key)
+
+    def fail(self, key: str | None, why: str, allowed: typing.Sequence[str] | None = None) -> typing.NoReturn:
+        where = self.sub(key).path if key else self.path
+        raise PresetError(self.file, where, why, allowed)
+
+    def range(self, key: str, value: float, lo: float, hi: float) -> None:
+        if not (lo <= value <= hi):
+            self.fail(key, f"{value!r} is out of range [{lo}, {hi}]")
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    if origin in (tuple,):
+        return "a list"
+    if origin in (dict,):
+        return "a mapping"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _parse(tp: Any, value: Any, ctx: _Ctx) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if tp is type(None):
+        if value is not None:
+            ctx.fail(None, f"expected null, got {value!r}")
+        return None
+    if origin is Literal:
+        allowed = get_args(tp)
+        if value not in allowed or isinstance(value, bool) != isinstance(allowed[0], bool):
+            ctx.fail(None, f"{value!r} is not allowed", [str(a) for a in allowed])
+        return value
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        non_none = [a for a in args if a is not type(None)]
+        dc_args = [a for a in non_none if dataclasses.is_dataclass(a)]
+        if len(dc_args) > 1:  # discriminated by `type`
+            return _parse_discriminated(dc_args, value, ctx)
+        if len(non_none) == 1:
+            return _parse(non_none[0], value, ctx)
+        for a in non_none:
+            try:
+                return _parse(a, value, ctx)
+            except PresetError:
+                continue
+        ctx.fail(None, f"expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+    if dataclasses.is_dataclass(tp):
+        if "type" in {f.name for f in dataclasses.fields(tp)}:
+            return _parse_discriminated([tp], value, ctx)
+        return _parse_dataclass(tp, value, ctx)
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple):
+            ctx.fail(None, f"expected a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_parse(args[0], v, ctx.sub(i)) for i, v in enumerate(value))
+        if len(value) != len(args):
+            ctx.fail(None, f"expected a list of {len(args)} values, got {len(value)}")
+        return tuple(_parse(a, v, ctx.sub(i)) for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if origin is dict:
+        kt, vt = get_args(tp)
+        if not isinstance(value, dict):
+            ctx.fail(None, f"expected a mapping, got {type(value).__name__} {value!r}")
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                ctx.fail(None, f"keys must be strings, got {k!r}")
+            out[k] = _parse(vt, v, ctx.sub(k))
+        return out
+    if tp is bool:
+        if not isinstance(value, bool):
+            ctx.fail(None, f"expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            ctx.fail(None, f"expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            ctx.fail(None, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            ctx.fail(None, f"expected a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str) or not value:
+            ctx.fail(None, f"expected a non-empty string, got {value!r}")
+        return value
+    raise TypeError(f"preset schema: unsupported type {tp!r} at {ctx.path}")  # a bug in the schema
+
+
+def _parse_discriminated(classes: list[Any], value: Any, ctx: _Ctx) -> Any:
+    if not isinstance(value, dict):
+        ctx.fail(None, f"expected a mapping, got {type(value).__name__} {value!r}")
+    by_type = {get_args(get_type_hints(c)["type"])[0]: c for c in classes}
+    from teledex.hardware import registry
+
+    roles = {registry.hardware_type(t).role for t in by_type if t in registry.known_types()}
+    for role in roles:
+        for extra in registry.plugin_config_classes(role):
+            by_type.setdefault(get_args(get_type_hints(extra)["type"])[0], extra)
+    if "type" not in value:
+        ctx.fail("type", "missing field", sorted(by_type))
+    t = value["type"]
+    if t not in by_type:
+        ctx.fail("type", f"unknown device type {t!r}", sorted(by_type))
+    return _parse_dataclass(by_type[t], value, ctx)
+
+
+def _parse_dataclass(cls: Any, value: Any, ctx: _Ctx) -> Any:
+    if not isinstance(value, dict):
+        ctx.fail(None, f"expected a mapping, got {type(value).__name__} {value!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k in value:
+        if k not in fields:
+            ctx.fail(str(k), "unknown key", sorted(fields))
+    kwargs = {}
+    for name, f in fields.items():
+        if name in value:
+            kwargs[name] = _parse(hints[name], value[name], ctx.sub(name))
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            ctx.fail(name, "missing field")
+    obj = cls(**kwargs)
+    check = getattr(obj, "check", None)
+    if check is not None:
+        check(ctx)
+    return obj
+
+
+def parse_preset(data: Any, file: str) -> Preset:
+    """Validate a loaded YAML document into a frozen ``Preset`` (raises PresetError)."""
+    return typing.cast(Preset, _parse_dataclass(Preset, data, _Ctx(file, "")))
+
+
+def to_plain(obj: Any) -> Any:
+    """A dataclass tree back to plain dicts/lists (for YAML/JSON output)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple | list):
+        return [to_plain(v) for v in obj]
+    return obj

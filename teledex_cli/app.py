@@ -1,0 +1,97 @@
+"""The ``teledex`` command: Typer root, one module per command, errors -> exit codes.
+
+Exit codes: 0 ok, 1 validation failed, 2 bad preset / usage, 3 hardware error.
+Errors print one line (no traceback) unless ``--debug`` is given.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Sequence
+
+import typer
+from rich.console import Console
+
+from teledex.hardware.errors import (
+    DeviceInitError,
+    DeviceIOError,
+    DeviceUnavailable,
+    EpisodeError,
+    NotConnected,
+    PresetError,
+    RetargetInfeasible,
+    TeledexError,
+)
+
+EXIT_OK, EXIT_INVALID, EXIT_USAGE, EXIT_HARDWARE = 0, 1, 2, 3
+
+app = typer.Typer(
+    name="teledex",
+    help="Teleoperate any arm + dexterous hand from any operator device, and record synchronized demonstrations.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+)
+
+_state = {"debug": False}
+err_console = Console(stderr=True)
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks for errors."),
+) -> None:
+    _state["debug"] = debug
+
+
+def _register() -> None:
+    from teledex.cli import presets, stubs, teleop
+
+    presets.register(app)
+    teleop.register(app)
+    try:
+        from teledex.cli import validate
+    except ImportError:
+        validate = None  # type: ignore[assignment]
+    if validate is not None:
+        validate.register(app)
+    stubs.register(app, have_validate=validate is not None)
+
+
+def exit_code_for(exc: BaseException) -> int:
+    if isinstance(exc, PresetError):
+        return EXIT_USAGE
+    if isinstance(exc, EpisodeError):
+        return EXIT_INVALID
+    if isinstance(exc, DeviceUnavailable | DeviceInitError | DeviceIOError | NotConnected | RetargetInfeasible):
+        return EXIT_HARDWARE
+    return EXIT_HARDWARE
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI and return its exit code (``main`` exits with it)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    _state["debug"] = "--debug" in args
+    try:
+        app(args=args, prog_name="teledex")  # standalone: usage errors print and exit 2 themselves
+        return EXIT_OK
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (EXIT_OK if code is None else EXIT_USAGE)
+    except KeyboardInterrupt:
+        err_console.print("interrupted")
+        return 130
+    except TeledexError as exc:
+        if _state["debug"]:
+            err_console.print(traceback.format_exc(), markup=False, highlight=False)
+        err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return exit_code_for(exc)
+
+
+def main() -> None:
+    sys.exit(run())
+
+
+_register()
