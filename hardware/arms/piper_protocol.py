@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
 from teledex.hardware.roles import JointFeatures
 
 # ---------------------------------------------------------------------------------------------
