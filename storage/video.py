@@ -1,0 +1,513 @@
+"""Video encoding in its own process, plus decoding helpers (PyAV).
+
+``VideoEncoder`` owns one child process (multiprocessing, ``spawn`` context by default) that
+encodes one camera into one mp4: libx264, yuv420p, constant frame rate (frame ``k`` has
+``pts = k`` in ``time_base = 1/fps``; no B-frames, so decode order == presentation order).
+Frames reach the child through a shared-memory ring of ``queue_frames`` slots:
+``put(frame)`` copies the image into a free slot and returns at once; when the ring is full
+it returns False and counts a drop - the caller never waits on the encoder.
+
+The mp4 is written fragmented (``frag_keyframe+empty_moov``, a keyframe every ``gop``
+frames, default one second) so a file cut short by a crash still decodes up to its last
+complete fragment. If the parent dies (SIGKILL) the child notices, encodes what is already in
+the ring and closes the file properly. While it runs, the child holds a shared ``flock`` on
+``lock_path`` (when given) so offline tools can tell that a writer is still alive.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "EncoderStats",
+    "VideoEncoder",
+    "VideoProbe",
+    "VideoSettings",
+    "count_frames",
+    "iter_frames",
+    "probe",
+    "read_frame",
+    "transcode_prefix",
+]
+
+
+@dataclass(frozen=True)
+class VideoSettings:
+    """Encoder settings. ``crf`` x264 quality (lower = better), ``preset`` x264 speed preset,
+    ``gop_s`` keyframe (and fragment) interval in s, ``threads`` x264 threads per camera."""
+
+    codec: str = "libx264"
+    pix_fmt: str = "yuv420p"
+    crf: int = 23
+    preset: str = "veryfast"
+    gop_s: float = 1.0
+    threads: int = 1
+    fragmented: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class EncoderStats:
+    """What one encoder did. Lags are ms from ``put`` to the frame handed to x264."""
+
+    path: str
+    frames_put: int = 0
+    frames_written: int = 0
+    dropped: int = 0
+    encode_lag_ms_mean: float = 0.0
+    encode_lag_ms_p99: float = 0.0
+    encode_lag_ms_max: float = 0.0
+    ring_high_water: int = 0
+    close_s: float = 0.0
+    error: str | None = None
+    orphaned: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _fps_fraction(fps: float) -> Fraction:
+    f = Fraction(fps).limit_denominator(1001)
+    if f <= 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    return f
+
+
+def _open_output(path: str, width: int, height: int, fps: float, s: VideoSettings) -> tuple[Any, Any]:
+    import av
+
+    rate = _fps_fraction(fps)
+    opts: dict[str, str] = {}
+    if s.fragmented:
+        opts["movflags"] = "frag_keyframe+empty_moov+default_base_moof"
+    if rate.denominator == 1:
+        opts["video_track_timescale"] = str(rate.numerator)
+    container = av.open(path, mode="w", format="mp4", options=opts)
+    gop = max(1, int(round(float(rate) * s.gop_s)))
+    stream = container.add_stream(
+        s.codec,
+        rate=rate,
+        options={
+            "crf": str(s.crf),
+            "preset": s.preset,
+            "g": str(gop),
+            "bf": "0",
+            "threads": str(s.threads),
+        },
+    )
+    stream.width = width
+    stream.height = height
+    stream.pix_fmt = s.pix_fmt
+    stream.time_base = Fraction(rate.denominator, rate.numerator)
+    return container, stream
+
+
+def _encode_one(stream: Any, container: Any, img: np.ndarray, k: int) -> None:
+    import av
+
+    frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+    frame.pts = k
+    frame.time_base = stream.time_base
+    for pkt in stream.encode(frame):
+        container.mux(pkt)
+
+
+def _finish(stream: Any, container: Any) -> None:
+    for pkt in stream.encode(None):
+        container.mux(pkt)
+    container.close()
+
+
+def _encoder_main(
+    path: str,
+    width: int,
+    height: int,
+    fps: float,
+    settings: dict[str, Any],
+    n_slots: int,
+    ring: Any,
+    put_ns: Any,
+    read_count: Any,
+    final_count: Any,
+    items: Any,
+    stop: Any,
+    conn: Any,
+    lock_path: str | None,
+) -> None:
+    """Child process body: encode slots in order until stopped (or orphaned)."""
+    lock_fd = None
+    if lock_path is not None:
+        lock_fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        fcntl.flock(lock_fd, fcntl.LOCK_SH)
+    s = VideoSettings(**settings)
+    frames = np.frombuffer(ring, dtype=np.uint8).reshape(n_slots, height, width, 3)
+    stamps = np.frombuffer(put_ns, dtype=np.int64)
+    lags: list[float] = []
+    k = 0
+    orphaned = False
+    err: str | None = None
+    parent = mp.parent_process()
+    try:
+        with open(path, "wb"):  # fail here, naming the file, rather than at the first frame
+            pass
+        container, stream = _open_output(path, width, height, fps, s)
+        conn.send({"ready": True})
+    except Exception as e:  # report and leave: the parent counts drops from here on
+        conn.send({"ready": False, "error": f"{path}: cannot open for writing: {e}"})
+        conn.close()
+        return
+    try:
+        while True:
+            if items.acquire(timeout=0.05):
+                if stop.is_set() and k >= final_count.value:
+                    break  # the wake-up token released by close()
+                slot = k % n_slots
+                img = frames[slot]
+                t_put = int(stamps[slot])
+                _encode_one(stream, container, img, k)  # from_ndarray copies the slot
+                read_count.value = k + 1
+                lags.append((time.monotonic_ns() - t_put) / 1e6)
+                k += 1
+                continue
+            if stop.is_set():
+                break
+            if parent is not None and not parent.is_alive():
+                orphaned = True
+                break
+        _finish(stream, container)
+    except Exception as e:
+        err = f"{path}: encoding frame {k} failed: {e}"
+        try:
+            container.close()
+        except Exception:
+            pass
+    arr = np.asarray(lags) if lags else np.zeros(1)
+    result = {
+        "frames_written": k,
+        "encode_lag_ms_mean": float(arr.mean()),
+        "encode_lag_ms_p99": float(np.percentile(arr, 99)),
+        "encode_lag_ms_max": float(arr.max()),
+        "error": err,
+        "orphaned": orphaned,
+    }
+    try:
+        conn.send(result)
+        conn.close()
+    except OSError:
+        pass  # parent gone
+    if lock_fd is not None:
+        os.close(lock_fd)
+
+
+class VideoEncoder:
+    """Encode RGB frames of one camera into ``path`` (mp4) in a separate process.
+
+    ``width``/``height`` in pixels (even: yuv420p), ``fps`` the constant frame rate written.
+    ``queue_frames`` ring slots bound the memory and the backlog. ``lock_path``: a file the
+    child holds a shared flock on while alive. ``mp_context``: "spawn" or "forkserver".
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        width: int,
+        height: int,
+        fps: float,
+        *,
+        name: str = "",
+        queue_frames: int = 32,
+        settings: VideoSettings | None = None,
+        lock_path: str | os.PathLike[str] | None = None,
+        mp_context: str = "spawn",
+        start_timeout_s: float = 30.0,
+    ) -> None:
+        self.path = Path(path)
+        self.name = name or self.path.stem
+        if width <= 0 or height <= 0 or width % 2 or height % 2:
+            raise ValueError(
+                f"camera {self.name!r}: yuv420p needs even, positive width/height, got {width}x{height}"
+            )
+        if queue_frames < 1:
+            raise ValueError(f"camera {self.name!r}: queue_frames must be >= 1")
+        self.width = int(width)
+        self.height = int(height)
+        self.fps = float(fps)
+        _fps_fraction(fps)
+        self.settings = settings or VideoSettings()
+        self.n_slots = int(queue_frames)
+        ctx = mp.get_context(mp_context)
+        frame_bytes = self.width * self.height * 3
+        self._ring = ctx.RawArray(ctypes.c_uint8, frame_bytes * self.n_slots)
+        self._put_ns = ctx.RawArray(ctypes.c_int64, self.n_slots)
+        self._read = ctx.RawValue(ctypes.c_int64, 0)
+        self._final = ctx.RawValue(ctypes.c_int64, 0)
+        self._items = ctx.Semaphore(0)
+        self._stop = ctx.Event()
+        self._frames = np.frombuffer(self._ring, dtype=np.uint8).reshape(
+            self.n_slots, self.height, self.width, 3
+        )
+        self._stamps = np.frombuffer(self._put_ns, dtype=np.int64)
+        rx, tx = ctx.Pipe(duplex=False)
+        self._conn = rx
+        self.frames_put = 0
+        self.dropped = 0
+        self._high_water = 0
+        self._closed = False
+        self._stats: EncoderStats | None = None
+        self._early: dict[str, Any] | None = None
+        self._proc = ctx.Process(
+            target=_encoder_main,
+            name=f"teledex-video-{self.name}",
+            args=(
+                str(self.path),
+                self.width,
+                self.height,
+                self.fps,
+                self.settings.to_dict(),
+                self.n_slots,
+                self._ring,
+                self._put_ns,
+                self._read,
+                self._final,
+                self._items,
+                self._stop,
+                tx,
+                None if lock_path is None else str(lock_path),
+            ),
+            daemon=True,
+        )
+        self._proc.start()
+        tx.close()
+        if not rx.poll(start_timeout_s):
+            self._proc.kill()
+            raise RuntimeError(f"camera {self.name!r}: video encoder did not start in {start_timeout_s} s")
+        msg = rx.recv()
+        if not msg.get("ready"):
+            self._proc.join(5)
+            self._closed = True
+            raise OSError(msg.get("error", f"{self.path}: encoder failed to start"))
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    def backlog(self) -> int:
+        """Frames queued but not yet taken by the encoder."""
+        return self.frames_put - int(self._read.value)
+
+    def has_space(self) -> bool:
+        """True when the next ``put`` will be accepted (the encoder only ever frees slots)."""
+        return not self._closed and self.backlog() < self.n_slots and self._proc.is_alive()
+
+    def put(self, frame: np.ndarray) -> bool:
+        """Queue one (H, W, 3) uint8 RGB frame. Never blocks: False (and a counted drop) if full."""
+        if self._closed:
+            raise RuntimeError(f"camera {self.name!r}: put() after close()")
+        if frame.shape != (self.height, self.width, 3) or frame.dtype != np.uint8:
+            raise ValueError(
+                f"camera {self.name!r}: frame must be ({self.height}, {self.width}, 3) uint8, "
+                f"got {frame.shape} {frame.dtype}"
+            )
+        backlog = self.backlog()
+        if backlog >= self.n_slots or (backlog == self.n_slots - 1 and not self._proc.is_alive()):
+            self.dropped += 1
+            return False
+        slot = self.frames_put % self.n_slots
+        np.copyto(self._frames[slot], frame)
+        self._stamps[slot] = time.monotonic_ns()
+        self.frames_put += 1
+        self._high_water = max(self._high_water, backlog + 1)
+        self._items.release()
+        return True
+
+    def count_drop(self) -> None:
+        """Count a frame dropped on purpose by the caller (e.g. another camera's ring was full)."""
+        self.dropped += 1
+
+    def close(self, timeout_s: float = 60.0) -> EncoderStats:
+        """Encode what is queued, finish the file and return the stats. Idempotent."""
+        if self._stats is not None:
+            return self._stats
+        t0 = time.monotonic()
+        self._closed = True
+        self._final.value = self.frames_put
+        self._stop.set()
+        self._items.release()  # wake the child at once
+        result: dict[str, Any] = {}
+        err: str | None = None
+        deadline = t0 + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                if self._conn.poll(max(0.0, min(left, 0.2))):
+                    result = self._conn.recv()
+                    break
+            except (EOFError, OSError):
+                err = f"{self.path}: encoder process exited (code {self._proc.exitcode}) without a result"
+                break
+            if not self._proc.is_alive() and not self._conn.poll(0):
+                err = f"{self.path}: encoder process exited (code {self._proc.exitcode}) without a result"
+                break
+            if left <= 0:
+                err = f"{self.path}: encoder did not finish within {timeout_s:g} s"
+                self._proc.kill()
+                break
+        self._proc.join(5)
+        self._conn.close()
+        stats = EncoderStats(path=str(self.path), frames_put=self.frames_put, dropped=self.dropped)
+        stats.frames_written = int(result.get("frames_written", 0))
+        for key in ("encode_lag_ms_mean", "encode_lag_ms_p99", "encode_lag_ms_max"):
+            setattr(stats, key, float(result.get(key, 0.0)))
+        stats.ring_high_water = self._high_water
+        stats.error = result.get("error") or err
+        stats.orphaned = bool(result.get("orphaned", False))
+        stats.close_s = time.monotonic() - t0
+        self._stats = stats
+        return stats
+
+    def abort(self) -> None:
+        """Stop the child at once (the file may be left unfinished)."""
+        self._closed = True
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._proc.join(5)
+        self._conn.close()
+
+
+# -- decoding ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VideoProbe:
+    """What decoding a file found. ``frames``: frames decoded before the end or the first
+    error; ``error``: why decoding stopped early (None when the file decoded to its end)."""
+
+    path: str
+    frames: int
+    width: int = 0
+    height: int = 0
+    fps: float = 0.0
+    codec: str = ""
+    pix_fmt: str = ""
+    error: str | None = None
+
+
+def _iter_decoded(path: str | os.PathLike[str], limit: int | None = None) -> Iterator[Any]:
+    """Yield decoded av.VideoFrame in order; stops silently at corrupt data (see ``probe``)."""
+    import av
+
+    with av.open(str(path)) as ic:
+        st = ic.streams.video[0]
+        n = 0
+        for pkt in ic.demux(st):
+            if pkt.is_corrupt:
+                return
+            for fr in pkt.decode():
+                yield fr
+                n += 1
+                if limit is not None and n >= limit:
+                    return
+
+
+def probe(path: str | os.PathLike[str]) -> VideoProbe:
+    """Decode the whole file and report frame count, geometry, rate, codec and any error."""
+    import av
+
+    p = str(path)
+    if not os.path.exists(p):
+        return VideoProbe(p, 0, error="file missing")
+    info: dict[str, Any] = {}
+    n = 0
+    err: str | None = None
+    try:
+        with av.open(p) as ic:
+            if not ic.streams.video:
+                return VideoProbe(p, 0, error="no video stream")
+            st = ic.streams.video[0]
+            cc = st.codec_context
+            rate = st.average_rate or st.guessed_rate
+            info = {
+                "width": int(cc.width),
+                "height": int(cc.height),
+                "fps": float(rate) if rate else 0.0,
+                "codec": str(cc.name),
+                "pix_fmt": str(cc.pix_fmt or ""),
+            }
+            for pkt in ic.demux(st):
+                if pkt.is_corrupt:
+                    err = f"corrupt packet after frame {n}"
+                    break
+                for _ in pkt.decode():
+                    n += 1
+    except Exception as e:  # unreadable header, truncated data, ...
+        err = f"{type(e).__name__}: {e}"
+    return VideoProbe(p, n, error=err, **info)
+
+
+def count_frames(path: str | os.PathLike[str]) -> int:
+    """Frames that decode from the start of the file (a truncated tail is not counted)."""
+    return probe(path).frames
+
+
+def iter_frames(path: str | os.PathLike[str], limit: int | None = None) -> Iterator[np.ndarray]:
+    """Yield (H, W, 3) uint8 RGB frames in order, at most ``limit``; stops at corrupt data."""
+    try:
+        for fr in _iter_decoded(path, limit):
+            yield fr.to_ndarray(format="rgb24")
+    except Exception:
+        return
+
+
+def read_frame(path: str | os.PathLike[str], k: int) -> np.ndarray:
+    """Frame ``k`` (0-based) as (H, W, 3) uint8 RGB. Raises IndexError past the last frame."""
+    if k < 0:
+        raise IndexError(f"{path}: frame index must be >= 0, got {k}")
+    for i, img in enumerate(iter_frames(path, limit=k + 1)):
+        if i == k:
+            return img
+    raise IndexError(f"{path}: frame {k} not present")
+
+
+def transcode_prefix(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    n_frames: int,
+    fps: float,
+    settings: VideoSettings | None = None,
+) -> int:
+    """Re-encode the first ``n_frames`` decodable frames of ``src`` into ``dst``.
+
+    Used to repair an episode cut short by a crash. Returns the number of frames written
+    (fewer than ``n_frames`` only if ``src`` has fewer).
+    """
+    s = settings or VideoSettings()
+    container = stream = None
+    k = 0
+    try:
+        for img in iter_frames(src, limit=n_frames):
+            if container is None:
+                h, w = img.shape[:2]
+                container, stream = _open_output(str(dst), w, h, fps, s)
+            _encode_one(stream, container, img, k)
+            k += 1
+        if container is not None:
+            _finish(stream, container)
+    except Exception:
+        if container is not None:
+            container.close()
+        raise
+    return k
