@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterable
 from types import TracebackType
 from typing import Self
@@ -444,8 +444,9 @@ class PiperLeaderSimulator:
         self._t0 = 0.0
         self.cycles = 0
         self.counters: Counter[str] = Counter()
-        #: the 7 values (rad x6, m) of the last cycle sent
+        #: the 7 values (rad x6, m) of the last cycle sent, and of the last 2000 cycles
         self.last_sent: np.ndarray | None = None
+        self.history: deque[np.ndarray] = deque(maxlen=2000)
 
     def start(self) -> None:
         if self._thread is not None:
@@ -508,6 +509,7 @@ class PiperLeaderSimulator:
                     for cid, data in self._frames(q7):
                         bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
                     self.last_sent = q7
+                    self.history.append(q7)
                     self.cycles += 1
                 except (can.CanError, ValueError):
                     self.counters["tx_error"] += 1
