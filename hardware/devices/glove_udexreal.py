@@ -1,0 +1,310 @@
+"""UdexReal data glove, as re-broadcast by the vendor HandDriver app over UDP (JSON angle format).
+
+One datagram is one UTF-8 JSON object::
+
+    {"<device name>": {
+        "Bones": [{"Name": ..., "Parent": ..., "Location": ..., "Rotation": ..., "Scale": ...}, ...],
+        "Parameter": [{"Name": "r0", "Value": -12.5}, ..., {"Name": "r23", "Value": 0.0}],
+        "Seq": 1234,            # optional, ours (the teledex simulator sends it)
+        "TimestampMs": 5678.9   # optional, ours: sender clock, ms
+    }}
+
+``Parameter`` holds 24 channels per hand, ``l0``..``l23`` (left) and/or ``r0``..``r23`` (right),
+in **degrees** (flexion toward the palm negative). The channel-to-joint meaning is not fully
+documented; it is a calibration table's business, so this module only delivers the 24 raw
+values of the configured side. ``Bones`` is accepted and ignored.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from teledex.hardware.base import DeviceBase
+from teledex.hardware.errors import DeviceTimeout, DeviceUnavailable
+from teledex.hardware.roles import Intent
+
+N_CHANNELS = 24
+MAX_UDP_PAYLOAD = 65507
+#: Glove angles beyond this magnitude (deg) cannot be a joint angle: the packet is rejected.
+MAX_ABS_DEG = 360.0
+LEFT_NAMES = tuple(f"l{i}" for i in range(N_CHANNELS))
+RIGHT_NAMES = tuple(f"r{i}" for i in range(N_CHANNELS))
+_KNOWN = frozenset(LEFT_NAMES + RIGHT_NAMES)
+
+
+def channel_names(side: str) -> tuple[str, ...]:
+    if side == "right":
+        return RIGHT_NAMES
+    if side == "left":
+        return LEFT_NAMES
+    raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+
+
+class MalformedPacket(ValueError):
+    """A datagram that is not a valid glove packet. ``reason`` is a short machine-readable key:
+    oversize, not_utf8, not_json, structure, duplicate_channel, missing_channel, wrong_type,
+    non_finite, out_of_range, wrong_device."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        self.reason = reason
+        super().__init__(f"glove packet {reason}: {detail}")
+
+
+class WrongDevice(MalformedPacket):
+    """A well-formed packet for a device name other than the one asked for."""
+
+
+@dataclass(frozen=True)
+class GlovePacket:
+    """A parsed packet: ``left`` / ``right`` (24,) float64 deg in channel order, or None."""
+
+    device_name: str
+    left: np.ndarray | None
+    right: np.ndarray | None
+    seq: int | None = None
+    timestamp_ms: float | None = None
+
+    def side(self, side: str) -> np.ndarray | None:
+        return self.right if side == "right" else self.left
+
+
+def _number(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise MalformedPacket("wrong_type", f"{where} is {type(v).__name__}, a number expected")
+    try:
+        f = float(v)
+    except OverflowError:
+        raise MalformedPacket("out_of_range", f"{where} is too large") from None
+    if not math.isfinite(f):
+        raise MalformedPacket("non_finite", f"{where} = {v}")
+    return f
+
+
+def _parse_device(name: str, obj: Any) -> GlovePacket:
+    if not isinstance(obj, dict):
+        raise MalformedPacket("structure", f"device {name!r} is {type(obj).__name__}, an object expected")
+    params = obj.get("Parameter")
+    if not isinstance(params, list):
+        raise MalformedPacket("structure", f"device {name!r}: 'Parameter' missing or not a list")
+    if "Bones" in obj and not isinstance(obj["Bones"], list):
+        raise MalformedPacket("structure", f"device {name!r}: 'Bones' is not a list")
+    values: dict[str, float] = {}
+    for k, p in enumerate(params):
+        if not isinstance(p, dict) or "Name" not in p or "Value" not in p:
+            raise MalformedPacket("structure", f"Parameter[{k}] needs 'Name' and 'Value'")
+        ch = p["Name"]
+        if not isinstance(ch, str):
+            raise MalformedPacket("wrong_type", f"Parameter[{k}].Name is {type(ch).__name__}")
+        if ch not in _KNOWN:
+            continue  # other parameters (not l0..l23 / r0..r23) are not ours to judge
+        v = _number(p["Value"], f"channel {ch}")
+        if abs(v) > MAX_ABS_DEG:
+            raise MalformedPacket("out_of_range", f"channel {ch} = {v} deg (|v| > {MAX_ABS_DEG:g})")
+        if ch in values:
+            raise MalformedPacket("duplicate_channel", f"channel {ch} appears twice")
+        values[ch] = v
+    sides: dict[str, np.ndarray | None] = {}
+    for side, names in (("left", LEFT_NAMES), ("right", RIGHT_NAMES)):
+        present = [n for n in names if n in values]
+        if not present:
+            sides[side] = None
+            continue
+        missing = [n for n in names if n not in values]
+        if missing:
+            raise MalformedPacket("missing_channel", f"{side} hand lacks {', '.join(missing)}")
+        sides[side] = np.array([values[n] for n in names], dtype=np.float64)
+    if sides["left"] is None and sides["right"] is None:
+        raise MalformedPacket("missing_channel", f"device {name!r}: no l0..l23 or r0..r23 channels")
+    seq = obj.get("Seq")
+    if seq is not None and (isinstance(seq, bool) or not isinstance(seq, int)):
+        raise MalformedPacket("wrong_type", f"Seq is {type(seq).__name__}, an integer expected")
+    ts = obj.get("TimestampMs")
+    ts_f = _number(ts, "TimestampMs") if ts is not None else None
+    return GlovePacket(device_name=name, left=sides["left"], right=sides["right"], seq=seq, timestamp_ms=ts_f)
+
+
+def parse_packet(data: bytes, max_bytes: int = MAX_UDP_PAYLOAD, device_name: str | None = None) -> GlovePacket:
+    """Parse one HandDriver JSON datagram.
+
+    With ``device_name`` None the first device object is used; otherwise that device
+    (:class:`WrongDevice` if the packet carries only others). Raises :class:`MalformedPacket`.
+    """
+    if len(data) > max_bytes:
+        raise MalformedPacket("oversize", f"{len(data)} bytes > {max_bytes}")
+    try:
+        text = bytes(data).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise MalformedPacket("not_utf8", str(e)) from None
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise MalformedPacket("not_json", str(e)) from None
+    if not isinstance(doc, dict) or not doc:
+        raise MalformedPacket("structure", "top level must be a non-empty object {device: {...}}")
+    if device_name is None:
+        name = next(iter(doc))
+    elif device_name in doc:
+        name = device_name
+    else:
+        raise WrongDevice("wrong_device", f"devices {sorted(doc)!r}, expected {device_name!r}")
+    return _parse_device(name, doc[name])
+
+
+class UdexRealGlove(DeviceBase):
+    """Operator device: the 24 glove channels (deg) of one hand from HandDriver's UDP stream.
+
+    ``read()`` returns the newest :class:`Intent` (``raw`` = 24 values in ``channel_names``
+    order, ``t_capture_ns`` = our receive time, ``seq`` = packet Seq or our own count) or None
+    before the first packet; :class:`DeviceTimeout` once data has started and then stopped for
+    longer than ``timeout_s``. ``joint_targets`` stays empty: mapping channels to robot joints is
+    the calibration's job. Packets with a ``Seq`` not greater than the last accepted one are
+    dropped as out of order (a jump back by more than ``seq_reset_gap`` is taken as a sender
+    restart). ``port=0`` binds an ephemeral port; the bound one is in ``port`` after connect.
+
+    Counters: ``rx`` (datagrams), ``valid`` (accepted), ``malformed`` and ``malformed_<reason>``,
+    ``out_of_order``, ``wrong_device``, ``missing_side`` (valid packet without our hand),
+    ``seq_reset``.
+    """
+
+    def __init__(
+        self,
+        name: str = "glove",
+        host: str = "127.0.0.1",
+        port: int = 9762,
+        side: str = "right",
+        device_name: str | None = None,
+        timeout_s: float = 0.25,
+        max_bytes: int = MAX_UDP_PAYLOAD,
+        seq_reset_gap: int = 1000,
+    ) -> None:
+        super().__init__(name)
+        self.channel_names = channel_names(side)
+        self.side = side
+        self.host = host
+        self.port = int(port)
+        self.device_name = device_name
+        self.timeout_s = float(timeout_s)
+        self.max_bytes = int(max_bytes)
+        self.seq_reset_gap = int(seq_reset_gap)
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._cond = threading.Condition()
+        self._latest: Intent | None = None
+        self._last_seq: int | None = None
+        self._n_valid = 0
+        self.last_packet: GlovePacket | None = None
+
+    def _open(self) -> None:
+        try:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind((self.host, self.port))
+        except OSError as e:
+            raise DeviceUnavailable(f"{self.name}: cannot bind UDP {self.host}:{self.port}: {e}") from e
+        sock.settimeout(0.05)
+        self._sock = sock
+        self.port = sock.getsockname()[1]
+        self._latest = None
+        self._last_seq = None
+        self._n_valid = 0
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._rx_loop, name=f"{self.name}-udp", daemon=True)
+        self._thread.start()
+
+    def _shutdown(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _rx_loop(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        while not self._stop.is_set():
+            try:
+                data, _addr = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                self.count("rx_error")
+                time.sleep(0.01)
+                continue
+            t_ns = time.monotonic_ns()
+            self.count("rx")
+            try:
+                self._on_datagram(data, t_ns)
+            except WrongDevice:
+                self.count("wrong_device")
+            except MalformedPacket as e:
+                self.count("malformed")
+                self.count(f"malformed_{e.reason}")
+            except Exception:  # noqa: BLE001 - never let the receive thread die
+                self.count("malformed")
+                self.count("malformed_internal")
+
+    def _on_datagram(self, data: bytes, t_ns: int) -> None:
+        pkt = parse_packet(data, max_bytes=self.max_bytes, device_name=self.device_name)
+        values = pkt.side(self.side)
+        if values is None:
+            self.count("missing_side")
+            return
+        with self._cond:
+            if pkt.seq is not None and self._last_seq is not None and pkt.seq <= self._last_seq:
+                if self._last_seq - pkt.seq > self.seq_reset_gap:
+                    self.count("seq_reset")
+                else:
+                    self.count("out_of_order")
+                    return
+            if pkt.seq is not None:
+                self._last_seq = pkt.seq
+            self._n_valid += 1
+            self._latest = Intent(
+                t_capture_ns=t_ns,
+                source=self.name,
+                raw=values,
+                seq=pkt.seq if pkt.seq is not None else self._n_valid,
+            )
+            self.last_packet = pkt
+            self._cond.notify_all()
+        self.count("valid")
+
+    def read(self) -> Intent | None:
+        """Newest intent, None before the first packet; DeviceTimeout if the stream stopped."""
+        self._require_connected()
+        with self._cond:
+            latest = self._latest
+        if latest is None:
+            return None
+        age_s = (time.monotonic_ns() - latest.t_capture_ns) * 1e-9
+        if age_s > self.timeout_s:
+            raise DeviceTimeout(
+                f"{self.name}: no valid glove packet on UDP {self.host}:{self.port} for {age_s:.3f} s "
+                f"(timeout {self.timeout_s:.3f} s)"
+            )
+        return latest
+
+    def wait_first(self, timeout_s: float = 2.0) -> Intent:
+        """Block until the first valid packet of our side arrives; DeviceTimeout otherwise."""
+        self._require_connected()
+        with self._cond:
+            ok = self._cond.wait_for(lambda: self._latest is not None, timeout=timeout_s)
+            latest = self._latest
+        if not ok or latest is None:
+            raise DeviceTimeout(
+                f"{self.name}: no valid {self.side}-hand glove packet on UDP {self.host}:{self.port} "
+                f"within {timeout_s:.2f} s (stats {self.stats()})"
+            )
+        return latest
