@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -259,7 +260,8 @@ def write_all(out_dir: Path | None = None) -> list[Path]:
     paths = []
     for name in CLIP_NAMES:
         p = d / f"{name}.npz"
-        np.savez_compressed(p, **build(name))
+        arrays: dict[str, Any] = build(name)
+        np.savez_compressed(p, **arrays)
         paths.append(p)
     return paths
 

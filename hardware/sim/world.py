@@ -295,9 +295,9 @@ class SimWorld:
             vis = p.createVisualShapeArray(**kw, visualFramePositions=pos)
             mass = HOLE_BASE_MASS_KG
         else:
-            half = [v / 2 for v in HALF_CUBE_SIZE_M]
-            col = p.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
-            vis = p.createVisualShape(pb.GEOM_BOX, halfExtents=half)
+            cube_half = [v / 2 for v in HALF_CUBE_SIZE_M]
+            col = p.createCollisionShape(pb.GEOM_BOX, halfExtents=cube_half)
+            vis = p.createVisualShape(pb.GEOM_BOX, halfExtents=cube_half)
             mass = HALF_CUBE_MASS_KG
         body = p.createMultiBody(mass, col, vis, centre.tolist())
         p.changeVisualShape(body, -1, rgbaColor=OBJECT_RGBA[name])
