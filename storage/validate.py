@@ -45,7 +45,7 @@ from teledex.storage.episode import (
     write_manifest,
     writer_alive,
 )
-from teledex.storage.video import VideoSettings, probe, transcode_prefix
+from teledex.storage.video import VideoSettings, probe, remux_prefix, transcode_prefix
 
 __all__ = [
     "EpisodeReport",
@@ -332,14 +332,20 @@ def _sync_report(
     if not flag or T == 0:
         return sr
     if sr.first_invalid_frame is not None:
-        i = sr.first_invalid_frame
-        rep.add(
-            "sync",
-            f"sync invalid ({reasons[i] or 'no reason stored'}, max_diff {md_[i]:.1f} ms); "
-            f"{T - sr.valid} of {T} frames invalid",
-            i,
-            fname,
-        )
+        # one problem per distinct reason (stale:glove, spread>100ms, ...), at its first frame
+        first_by_reason: dict[str, int] = {}
+        count_by_reason: dict[str, int] = {}
+        for i in np.flatnonzero(~valid):
+            for tok in str(reasons[i]).split(";") if reasons[i] else ["no reason stored"]:
+                first_by_reason.setdefault(tok, int(i))
+                count_by_reason[tok] = count_by_reason.get(tok, 0) + 1
+        for tok, i in sorted(first_by_reason.items(), key=lambda kv: kv[1]):
+            rep.add(
+                "sync",
+                f"sync invalid: {tok} (max_diff {md_[i]:.1f} ms); {count_by_reason[tok]} of {T} frames",
+                i,
+                fname,
+            )
     # re-check what the stored stamps say, whatever the flags claim
     t = tele["t_ns"].astype(np.int64)
     stamps = [tele[k].astype(np.int64) for k in tele if k.startswith("ts_") or k.startswith("tshi_")]
@@ -591,6 +597,7 @@ class RepairResult:
     rows_found: int = 0
     video_frames: dict[str, int] = field(default_factory=dict)
     frames_kept: int = 0
+    remuxed: list[str] = field(default_factory=list)
     reencoded: list[str] = field(default_factory=list)
     error: str | None = None
 
@@ -642,15 +649,24 @@ def _repair_one(ep: Path) -> RepairResult:
     try:
         for cam, info in cam_info.items():
             p = ep / info.get("file", f"cam_{cam}.mp4")
-            pr = probes[cam]
-            if pr.frames == n and pr.error is None:
-                continue
+            fps = float(info.get("fps") or md.get("record_hz") or 30.0)
             tmp = p.with_name(f".{p.name}.repair.mp4")
-            got = transcode_prefix(p, tmp, n, float(info.get("fps") or md.get("record_hz") or 30.0), settings)
-            if got != n:
-                raise EpisodeError(f"{p}: re-encoding kept {got} of {n} frames")
+            # the file was not closed by its writer: copy the first n packets into a clean file,
+            # and re-encode only if that does not give exactly n decodable frames
+            try:
+                remux_prefix(p, tmp, n, fps, settings)
+                remuxed = probe(tmp)
+                ok = remuxed.frames == n and remuxed.error is None
+            except Exception:
+                ok = False
+            if not ok:
+                got = transcode_prefix(p, tmp, n, fps, settings)
+                if got != n or probe(tmp).frames != n:
+                    raise EpisodeError(f"{p}: re-encoding kept {got} of {n} frames")
+                res.reencoded.append(p.name)
+            else:
+                res.remuxed.append(p.name)
             os.replace(tmp, p)
-            res.reencoded.append(p.name)
         _savez_atomic(ep / "telemetry.npz", tele)
         t = tele["t_ns"]
         md.update(

@@ -38,6 +38,7 @@ __all__ = [
     "iter_frames",
     "probe",
     "read_frame",
+    "remux_prefix",
     "transcode_prefix",
 ]
 
@@ -94,6 +95,7 @@ def _open_output(path: str, width: int, height: int, fps: float, s: VideoSetting
     opts: dict[str, str] = {}
     if s.fragmented:
         opts["movflags"] = "frag_keyframe+empty_moov+default_base_moof"
+        opts["flush_packets"] = "1"  # hand each finished fragment to the OS, not a 32 KiB buffer
     if rate.denominator == 1:
         opts["video_track_timescale"] = str(rate.numerator)
     container = av.open(path, mode="w", format="mp4", options=opts)
@@ -234,6 +236,7 @@ class VideoEncoder:
         lock_path: str | os.PathLike[str] | None = None,
         mp_context: str = "spawn",
         start_timeout_s: float = 30.0,
+        wait: bool = True,
     ) -> None:
         self.path = Path(path)
         self.name = name or self.path.stem
@@ -292,14 +295,28 @@ class VideoEncoder:
         )
         self._proc.start()
         tx.close()
-        if not rx.poll(start_timeout_s):
-            self._proc.kill()
-            raise RuntimeError(f"camera {self.name!r}: video encoder did not start in {start_timeout_s} s")
-        msg = rx.recv()
+        self._ready = False
+        if wait:
+            self.wait_ready(start_timeout_s)
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        """Wait until the child has opened the output. Raises OSError naming the file."""
+        if self._ready:
+            return
+        rx = self._conn
+        if not rx.poll(timeout_s):
+            self.abort()
+            raise OSError(f"{self.path}: video encoder did not start within {timeout_s:g} s")
+        try:
+            msg = rx.recv()
+        except EOFError:
+            msg = {"ready": False, "error": f"{self.path}: encoder process exited at start"}
         if not msg.get("ready"):
             self._proc.join(5)
             self._closed = True
+            self._stats = EncoderStats(path=str(self.path), error=msg.get("error"))
             raise OSError(msg.get("error", f"{self.path}: encoder failed to start"))
+        self._ready = True
 
     @property
     def pid(self) -> int | None:
@@ -311,7 +328,14 @@ class VideoEncoder:
 
     def has_space(self) -> bool:
         """True when the next ``put`` will be accepted (the encoder only ever frees slots)."""
-        return not self._closed and self.backlog() < self.n_slots and self._proc.is_alive()
+        return not self._closed and self.backlog() < self.n_slots
+
+    def alive(self) -> bool:
+        """True while the encoder process runs."""
+        return self._proc.is_alive()
+
+    def exitcode(self) -> int | None:
+        return self._proc.exitcode
 
     def put(self, frame: np.ndarray) -> bool:
         """Queue one (H, W, 3) uint8 RGB frame. Never blocks: False (and a counted drop) if full."""
@@ -323,7 +347,7 @@ class VideoEncoder:
                 f"got {frame.shape} {frame.dtype}"
             )
         backlog = self.backlog()
-        if backlog >= self.n_slots or (backlog == self.n_slots - 1 and not self._proc.is_alive()):
+        if backlog >= self.n_slots:
             self.dropped += 1
             return False
         slot = self.frames_put % self.n_slots
@@ -343,10 +367,15 @@ class VideoEncoder:
         if self._stats is not None:
             return self._stats
         t0 = time.monotonic()
-        self._closed = True
-        self._final.value = self.frames_put
-        self._stop.set()
-        self._items.release()  # wake the child at once
+        self.request_close()
+        if not self._ready:
+            try:
+                self.wait_ready()
+            except OSError as e:
+                self._stats = self._stats or EncoderStats(path=str(self.path), error=str(e))
+                self._stats.frames_put = self.frames_put
+                self._stats.dropped = self.dropped
+                return self._stats
         result: dict[str, Any] = {}
         err: str | None = None
         deadline = t0 + timeout_s
@@ -379,6 +408,15 @@ class VideoEncoder:
         self._stats = stats
         return stats
 
+    def request_close(self) -> None:
+        """Tell the child to finish after the queued frames, without waiting (see ``close``)."""
+        if self._stop.is_set():
+            return
+        self._closed = True
+        self._final.value = self.frames_put
+        self._stop.set()
+        self._items.release()  # wake the child at once
+
     def abort(self) -> None:
         """Stop the child at once (the file may be left unfinished)."""
         self._closed = True
@@ -386,6 +424,10 @@ class VideoEncoder:
             self._proc.kill()
         self._proc.join(5)
         self._conn.close()
+        if self._stats is None:
+            self._stats = EncoderStats(
+                path=str(self.path), frames_put=self.frames_put, dropped=self.dropped, error="aborted"
+            )
 
 
 # -- decoding ----------------------------------------------------------------------------
@@ -480,6 +522,45 @@ def read_frame(path: str | os.PathLike[str], k: int) -> np.ndarray:
         if i == k:
             return img
     raise IndexError(f"{path}: frame {k} not present")
+
+
+def remux_prefix(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    n_frames: int,
+    fps: float,
+    settings: VideoSettings | None = None,
+) -> int:
+    """Copy the first ``n_frames`` packets of ``src`` into a clean ``dst`` without re-encoding.
+
+    Valid for files written by ``VideoEncoder`` (no B-frames: packet k is frame k). Returns
+    the packets written; the caller should check ``probe(dst).frames``.
+    """
+    import av
+
+    s = settings or VideoSettings()
+    rate = _fps_fraction(fps)
+    opts: dict[str, str] = {}
+    if s.fragmented:
+        opts["movflags"] = "frag_keyframe+empty_moov+default_base_moof"
+    if rate.denominator == 1:
+        opts["video_track_timescale"] = str(rate.numerator)
+    k = 0
+    with av.open(str(src)) as ic:
+        ist = ic.streams.video[0]
+        with av.open(str(dst), mode="w", format="mp4", options=opts) as oc:
+            ost = oc.add_stream_from_template(ist)
+            for pkt in ic.demux(ist):
+                if k >= n_frames:
+                    break
+                if pkt.is_corrupt:
+                    break
+                if pkt.dts is None or pkt.size == 0:
+                    continue  # demuxer flush packet
+                pkt.stream = ost
+                oc.mux(pkt)
+                k += 1
+    return k
 
 
 def transcode_prefix(

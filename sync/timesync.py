@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from teledex.hardware.errors import DeviceTimeout
 from teledex.sync.clock import OffsetEstimator, now_ns
 

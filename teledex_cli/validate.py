@@ -92,10 +92,14 @@ def _plot(report: Report, out: Path) -> None:
         t = (tele["t_ns"] - tele["t_ns"][0]) / 1e9
         d = tele["sync_max_diff_ms"].astype(float)
         ok = tele["sync_is_valid"].astype(bool)
+        tol = float((EpisodeReader(ep.path).metadata.get("sync") or {}).get("tolerance_ms", 100.0))
         row[0].plot(t, d, lw=0.8)
+        if d.size and d.max() > 0.5 * tol:
+            row[0].axhline(tol, color="r", lw=0.6, ls="--", label=f"tolerance {tol:g} ms")
         if (~ok).any():
             row[0].plot(t[~ok], d[~ok], "rx", ms=4, label="invalid")
-            row[0].legend(loc="upper right")
+        if row[0].get_legend_handles_labels()[0]:
+            row[0].legend(loc="upper left", fontsize=8)
         row[0].set_title(ep.name, fontsize=9)
         row[0].set_xlabel("time [s]")
         row[0].set_ylabel("max_diff [ms]")

@@ -4,6 +4,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from teledex.hardware.errors import DeviceTimeout
 from teledex.hardware.roles import JointState
 from teledex.sync.timesync import SampleBuffer, SyncBundle, TimeSyncManager, lerp_value

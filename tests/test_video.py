@@ -13,6 +13,7 @@ from teledex.storage.video import (
     iter_frames,
     probe,
     read_frame,
+    remux_prefix,
     transcode_prefix,
 )
 
@@ -113,3 +114,15 @@ def test_bad_input(tmp_path: Path) -> None:
         enc.put(_img(0))
     with pytest.raises(OSError, match="no_such_dir"):
         VideoEncoder(tmp_path / "no_such_dir" / "z.mp4", W, H, 30)
+
+
+def test_remux_prefix(encoded: tuple[Path, object], tmp_path: Path) -> None:
+    import av
+
+    path, _ = encoded
+    dst = tmp_path / "r.mp4"
+    assert remux_prefix(path, dst, 25, 30) == 25
+    assert probe(dst).frames == 25 and probe(dst).error is None
+    assert [_level(f) for f in iter_frames(dst)] == list(range(25))
+    with av.open(str(dst)) as ic:
+        assert [f.pts for f in ic.decode(ic.streams.video[0])] == list(range(25))
