@@ -94,7 +94,8 @@ def _fsync_dir(path: Path) -> None:
 
 
 def _savez(f: Any, arrays: Mapping[str, np.ndarray]) -> None:
-    np.savez(f, **arrays)
+    kw: dict[str, Any] = dict(arrays)
+    np.savez(f, **kw)
 
 
 def _savez_atomic(path: Path, arrays: Mapping[str, np.ndarray], fsync: bool = True) -> None:

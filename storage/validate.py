@@ -335,15 +335,15 @@ def _sync_report(
         # one problem per distinct reason (stale:glove, spread>100ms, ...), at its first frame
         first_by_reason: dict[str, int] = {}
         count_by_reason: dict[str, int] = {}
-        for i in np.flatnonzero(~valid):
-            for tok in str(reasons[i]).split(";") if reasons[i] else ["no reason stored"]:
-                first_by_reason.setdefault(tok, int(i))
+        for row in np.flatnonzero(~valid):
+            for tok in str(reasons[row]).split(";") if reasons[row] else ["no reason stored"]:
+                first_by_reason.setdefault(tok, int(row))
                 count_by_reason[tok] = count_by_reason.get(tok, 0) + 1
-        for tok, i in sorted(first_by_reason.items(), key=lambda kv: kv[1]):
+        for tok, first in sorted(first_by_reason.items(), key=lambda kv: kv[1]):
             rep.add(
                 "sync",
-                f"sync invalid: {tok} (max_diff {md_[i]:.1f} ms); {count_by_reason[tok]} of {T} frames",
-                i,
+                f"sync invalid: {tok} (max_diff {md_[first]:.1f} ms); {count_by_reason[tok]} of {T} frames",
+                first,
                 fname,
             )
     # re-check what the stored stamps say, whatever the flags claim

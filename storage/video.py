@@ -25,7 +25,7 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -100,7 +100,7 @@ def _open_output(path: str, width: int, height: int, fps: float, s: VideoSetting
         opts["video_track_timescale"] = str(rate.numerator)
     container = av.open(path, mode="w", format="mp4", options=opts)
     gop = max(1, int(round(float(rate) * s.gop_s)))
-    stream = container.add_stream(
+    stream: Any = container.add_stream(
         s.codec,
         rate=rate,
         options={
@@ -252,7 +252,7 @@ class VideoEncoder:
         _fps_fraction(fps)
         self.settings = settings or VideoSettings()
         self.n_slots = int(queue_frames)
-        ctx = mp.get_context(mp_context)
+        ctx: Any = mp.get_context(mp_context)
         frame_bytes = self.width * self.height * 3
         self._ring = ctx.RawArray(ctypes.c_uint8, frame_bytes * self.n_slots)
         self._put_ns = ctx.RawArray(ctypes.c_int64, self.n_slots)
@@ -260,10 +260,10 @@ class VideoEncoder:
         self._final = ctx.RawValue(ctypes.c_int64, 0)
         self._items = ctx.Semaphore(0)
         self._stop = ctx.Event()
-        self._frames = np.frombuffer(self._ring, dtype=np.uint8).reshape(
+        self._frames = np.frombuffer(cast(Any, self._ring), dtype=np.uint8).reshape(
             self.n_slots, self.height, self.width, 3
         )
-        self._stamps = np.frombuffer(self._put_ns, dtype=np.int64)
+        self._stamps = np.frombuffer(cast(Any, self._put_ns), dtype=np.int64)
         rx, tx = ctx.Pipe(duplex=False)
         self._conn = rx
         self.frames_put = 0
