@@ -352,6 +352,7 @@ class EpisodeWriter:
     ``record_hz``, ``sync`` (``TimeSyncManager.settings()``), ``calibration``; any others are
     kept. ``chunk_rows``: rows per telemetry chunk (what a crash can lose at most).
     ``queue_frames``: encoder ring size per camera (default 2 s of frames).
+    Call ``add_frame`` from one thread (the recording loop); ``status()`` may be read from another.
     """
 
     def __init__(

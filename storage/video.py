@@ -221,6 +221,8 @@ class VideoEncoder:
     ``width``/``height`` in pixels (even: yuv420p), ``fps`` the constant frame rate written.
     ``queue_frames`` ring slots bound the memory and the backlog. ``lock_path``: a file the
     child holds a shared flock on while alive. ``mp_context``: "spawn" or "forkserver".
+    As with any spawned process, a script that creates encoders at import time needs the
+    ``if __name__ == "__main__":`` guard (the ``teledex`` entry point has it).
     """
 
     def __init__(
