@@ -23,13 +23,13 @@ ENTRY_POINT_GROUP = "teledex.hardware"
 
 @dataclass(frozen=True)
 class HardwareType:
-    """One preset ``type``: its role, config dataclass and a builder ``build(cfg, name) -> device``.
+    """One preset ``type`` (``type_name``): its role, config dataclass and a builder ``build(cfg, name) -> device``.
 
     ``build`` must not open any I/O (``connect()`` does); the device must expose its
     ``features`` (JointFeatures) or ``channel_names`` right after construction.
     """
 
-    type: str
+    type_name: str
     role: Role
     config: Callable[[], type] | type
     build: Callable[[Any, str], Any]
@@ -109,7 +109,7 @@ def _build_glove(cfg: Any, name: str) -> Any:
 
 
 _BUILTIN: dict[str, HardwareType] = {
-    t.type: t
+    t.type_name: t
     for t in (
         HardwareType("piper", "arm", _schema("PiperArmConfig"), _build_piper),
         HardwareType("linkerhand", "hand", _schema("LinkerHandConfig"), _build_linkerhand),
@@ -130,8 +130,8 @@ def _load_plugins() -> dict[str, HardwareType]:
                 obj = ep.load()
             except Exception:  # a broken plugin must not break built-in presets
                 continue
-            if isinstance(obj, HardwareType) and obj.type not in _BUILTIN:
-                found[obj.type] = obj
+            if isinstance(obj, HardwareType) and obj.type_name not in _BUILTIN:
+                found[obj.type_name] = obj
         _plugins = found
     return _plugins
 

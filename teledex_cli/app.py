@@ -95,3 +95,7 @@ def main() -> None:
 
 
 _register()
+
+
+if __name__ == "__main__":
+    main()
