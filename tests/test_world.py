@@ -201,6 +201,12 @@ def test_scene_objects(scene: str, names: tuple[str, str], dist_m: float) -> Non
             assert 0.2 < pos[0] < 0.4  # in front of the robot, within reach
         if scene == "bottle_peg_in_hole":
             assert poses["bottle"][0][2] == pytest.approx(0.03, abs=0.002)  # 6 cm tall
+        # knock one object away, then reset the scene
+        w._p.resetBasePositionAndOrientation(w.object_ids[names[0]], [0.3, 0.0, -0.5], [0, 0, 0, 1])
+        w.step(240)
+        assert w.object_poses()[names[0]][0][2] < -0.5  # fell to the floor
+        w.reset_scene()
+        np.testing.assert_allclose(w.object_poses()[names[0]][0], a, atol=0.003)
     finally:
         w.close()
 
@@ -244,6 +250,18 @@ def test_intrinsics_project_objects_onto_their_pixels(world: SimWorld) -> None:
         assert float(depth[vi, ui]) == pytest.approx(pc[2], abs=0.01), name
         px = rgb[vi, ui].astype(int)
         assert px[colour_channel] == px.max() and px[colour_channel] > 100, (name, px)
+    # an oblique camera: the bottle's body centre lands on blue pixels, 1.5 cm behind its surface
+    k = world.intrinsics(w_px, h_px, "front")
+    rgb, depth = world.render(w_px, h_px, "front")
+    t_cw = np.linalg.inv(world.camera_pose("front"))
+    pos = poses["bottle"][0].copy()
+    pos[2] = 0.02
+    pc = t_cw[:3, :3] @ pos + t_cw[:3, 3]
+    ui = int(round(k["fx"] * pc[0] / pc[2] + k["cx"]))
+    vi = int(round(k["fy"] * pc[1] / pc[2] + k["cy"]))
+    px = rgb[vi, ui].astype(int)
+    assert px[2] == px.max() and px[2] > 100, px
+    assert float(depth[vi, ui]) == pytest.approx(pc[2] - 0.015, abs=0.008)
 
 
 def test_threads_share_the_world_safely(world: SimWorld) -> None:

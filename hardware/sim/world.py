@@ -40,6 +40,7 @@ SCENES: tuple[str, ...] = ("bottle_peg_in_hole", "cube_assembly")
 TABLE_TOP_Z_M = 0.0
 TABLE_SIZE_M = (1.0, 0.8, 0.04)  # x, y, thickness
 TABLE_CENTER_XY_M = (0.25, 0.0)
+FLOOR_Z_M = -0.75  # so that something knocked off the table comes to rest
 ARM_BASE_XYZ_M = (0.0, 0.0, TABLE_TOP_Z_M)
 
 BOTTLE_RADIUS_M = 0.015
@@ -212,6 +213,8 @@ class SimWorld:
         self.table_id = p.createMultiBody(
             0.0, col, vis, [TABLE_CENTER_XY_M[0], TABLE_CENTER_XY_M[1], TABLE_TOP_Z_M - half[2]]
         )
+        floor = p.createCollisionShape(pb.GEOM_PLANE)
+        self.floor_id = p.createMultiBody(0.0, floor, -1, [0.0, 0.0, FLOOR_Z_M])
         # robot
         self.robot_id = p.loadURDF(
             str(urdf_path(self.robot_model)),
@@ -303,6 +306,15 @@ class SimWorld:
         p.changeVisualShape(body, -1, rgbaColor=OBJECT_RGBA[name])
         p.changeDynamics(body, -1, lateralFriction=0.9)
         return int(body)
+
+    def reset_scene(self) -> None:
+        """Put every task object back at its initial pose, at rest."""
+        with self._lock:
+            self._check_open()
+            for name, centre in scene_objects(self.scene).items():
+                b = self.object_ids[name]
+                self._p.resetBasePositionAndOrientation(b, centre.tolist(), [0.0, 0.0, 0.0, 1.0])
+                self._p.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
 
     # -- control (lock held) -------------------------------------------------------------------
     def _apply_targets(self, names: tuple[str, ...], q: np.ndarray) -> None:
