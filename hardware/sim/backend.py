@@ -110,5 +110,5 @@ class SimBackend:
             except Exception:  # stopping must go on for the others
                 pass
         if self.world is not None:
-            self.world.stop()
+            self.world.close()  # stops the physics thread and releases the PyBullet client
             self.world = None

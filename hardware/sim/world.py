@@ -22,9 +22,14 @@ Scenes: ``bottle_peg_in_hole`` - a 6 cm bottle and a 7 cm square base with a squ
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Self
@@ -113,6 +118,34 @@ OBJECT_RGBA: dict[str, tuple[float, float, float, float]] = {
 _MAX_LAG_S = 0.25
 
 
+@contextlib.contextmanager
+def _quiet_c_stdout() -> Iterator[None]:
+    """Send what C code writes to fds 1 and 2 to /dev/null while pybullet loads and connects.
+
+    pybullet prints its build time and "argv[0]=" from C; the CLI owns stdout/stderr.
+    """
+    fds = []
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            fds.append(stream.fileno())
+            stream.flush()
+        except (AttributeError, OSError, ValueError):  # replaced stream (e.g. captured): leave it
+            continue
+    libc = ctypes.CDLL(None)
+    saved = [os.dup(fd) for fd in fds]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in fds:
+            os.dup2(devnull, fd)
+        yield
+    finally:
+        libc.fflush(None)
+        for fd, keep in zip(fds, saved, strict=True):
+            os.dup2(keep, fd)
+            os.close(keep)
+        os.close(devnull)
+
+
 class SimPlant:
     """A joint group of the world as a :class:`~teledex.hardware.sim.plant.JointPlant`.
 
@@ -167,8 +200,9 @@ class SimWorld:
         arm_model: str = "piper",
         arm_q0: np.ndarray | None = None,
     ) -> None:
-        import pybullet
-        from pybullet_utils import bullet_client
+        with _quiet_c_stdout():  # pybullet's C code prints its build time and "argv[0]=" to stdout
+            import pybullet
+            from pybullet_utils import bullet_client
 
         if scene not in SCENE_LAYOUT:
             raise TeledexError(f"sim world: unknown scene {scene!r} (known: {', '.join(SCENES)})")
@@ -194,7 +228,8 @@ class SimWorld:
         self._steps = 0
         self._counters: Counter[str] = Counter()
         self._closed = False
-        self._p: Any = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with _quiet_c_stdout():
+            self._p: Any = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self.client_id: int = int(self._p._client)
         with self._lock:
             self._build(arm_q0)
