@@ -195,7 +195,10 @@ def _versions() -> dict[str, str]:
 @dataclass(frozen=True)
 class CameraSpec:
     """One recorded camera. ``width``/``height`` px, ``fps`` Hz, ``K`` 3x3 intrinsics (px),
-    ``D`` distortion coefficients for ``distortion_model``, ``frame_id`` the optical frame."""
+    ``D`` distortion coefficients for ``distortion_model``, ``frame_id`` the optical frame.
+    ``source``: the sync source whose ``ts_<source>`` column holds this camera's per-frame
+    capture stamps (default: ``cam_<name>`` or ``<name>`` when that is one of the sources);
+    stored in ``metadata.json`` as ``camera_sources``."""
 
     name: str
     width: int
@@ -206,6 +209,7 @@ class CameraSpec:
     distortion_model: str = "plumb_bob"
     serial: str = ""
     frame_id: str = ""
+    source: str = ""
 
     @property
     def file(self) -> str:
@@ -238,6 +242,18 @@ class CameraSpec:
             d["K"] = tuple(tuple(float(x) for x in r) for r in np.asarray(d["K"], dtype=float).reshape(3, 3))
         d["D"] = tuple(float(x) for x in d.get("D", ()) or ())
         return cls(**d)
+
+
+def _camera_source(cam: CameraSpec, sources: Sequence[str]) -> str | None:
+    """The source whose ``ts_<source>`` holds ``cam``'s per-frame capture stamps, or None."""
+    if cam.source:
+        if cam.source not in sources:
+            raise ValueError(f"camera {cam.name!r}: source {cam.source!r} is not one of the sources {list(sources)}")
+        return cam.source
+    for cand in (f"cam_{cam.name}", cam.name, f"camera_{cam.name}"):
+        if cand in sources:
+            return cand
+    return None
 
 
 # -- the chunked row buffer --------------------------------------------------------------
@@ -383,6 +399,7 @@ class EpisodeWriter:
         self.dof = len(self.joint_names)
         self.action_dim = self.dof if action_dim is None else int(action_dim)
         self.cameras = [CameraSpec.coerce(c) for c in cameras]
+        self.camera_sources = {c.name: _camera_source(c, self.sources) for c in self.cameras}
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise ValueError(f"{self.name}: duplicate camera names {names}")
@@ -688,6 +705,7 @@ class EpisodeWriter:
                     for c in self.cameras
                 },
                 "camera_streams": [c.name for c in self.cameras],
+                "camera_sources": dict(self.camera_sources),
                 "tactile_streams": {n: list(s) for n, (s, _) in self._tactile_shapes.items()},
                 "codec": self.video_settings.to_dict(),
                 "calibration": md.get("calibration"),
