@@ -320,7 +320,7 @@ def decode_joint_pair(can_id: int, data: bytes | bytearray) -> tuple[int, int]:
     return int(a), int(c)
 
 
-def _pair_frames(ids: tuple[int, int, int], q6_rad: Sequence[float]) -> list[tuple[int, bytes]]:
+def _pair_frames(ids: tuple[int, int, int], q6_rad: Sequence[float] | np.ndarray) -> list[tuple[int, bytes]]:
     q = [float(x) for x in q6_rad]
     if len(q) != 6:
         raise ValueError(f"6 joint values expected, got {len(q)}")
@@ -328,12 +328,12 @@ def _pair_frames(ids: tuple[int, int, int], q6_rad: Sequence[float]) -> list[tup
     return [(ids[i], encode_int32_pair(mdeg[2 * i], mdeg[2 * i + 1])) for i in range(3)]
 
 
-def joint_target_frames(q6_rad: Sequence[float]) -> list[tuple[int, bytes]]:
+def joint_target_frames(q6_rad: Sequence[float] | np.ndarray) -> list[tuple[int, bytes]]:
     """Joint targets J1..J6 (rad) -> frames 0x155, 0x156, 0x157."""
     return _pair_frames(JOINT_CTRL_IDS, q6_rad)
 
 
-def joint_feedback_frames(q6_rad: Sequence[float]) -> list[tuple[int, bytes]]:
+def joint_feedback_frames(q6_rad: Sequence[float] | np.ndarray) -> list[tuple[int, bytes]]:
     """Joint angles J1..J6 (rad) -> frames 0x2A5, 0x2A6, 0x2A7."""
     return _pair_frames(JOINT_FB_IDS, q6_rad)
 

@@ -15,6 +15,7 @@ angles flex the same way); the right-hand limits and mimic multipliers are the p
 
 from __future__ import annotations
 
+from teledex.hardware.hands.linkerhand_protocol import O6_JOINTS
 from teledex.hardware.models.urdf_spec import (
     Box,
     Cylinder,
@@ -28,15 +29,8 @@ from teledex.hardware.models.urdf_spec import (
 
 FINGERS: tuple[str, ...] = ("index", "middle", "ring", "pinky")
 
-#: Command order of the 6 actuated joints (the O6 CAN payload order).
-ACTUATED: tuple[str, ...] = (
-    "thumb_cmc_pitch",
-    "thumb_cmc_yaw",
-    "index_mcp_pitch",
-    "middle_mcp_pitch",
-    "ring_mcp_pitch",
-    "pinky_mcp_pitch",
-)
+#: Command order of the 6 actuated joints: the O6 CAN payload order, one source for driver and model.
+ACTUATED: tuple[str, ...] = O6_JOINTS
 TIP_FRAMES: tuple[str, ...] = ("thumb_tip", "index_tip", "middle_tip", "ring_tip", "pinky_tip")
 
 #: Published limits (rad) and mimic multipliers per side.

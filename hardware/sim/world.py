@@ -278,7 +278,7 @@ class SimWorld:
             self._groups["hand"] = model_info(self.hand_model).actuated
         self._targets: dict[str, np.ndarray] = {}
         q_arm = np.zeros(6) if arm_q0 is None else np.asarray(arm_q0, dtype=np.float64).reshape(6)
-        init = dict(zip(self._arm_joints, q_arm, strict=True))
+        init: dict[str, float] = {j: float(v) for j, v in zip(self._arm_joints, q_arm, strict=True)}
         for j in self._joint_index:
             if j in self._limits:
                 lo, hi = self._limits[j]
