@@ -15,6 +15,23 @@ from rich.table import Table
 
 from teledex.teleop import TeleopSession, TeleopSummary, TickResult
 
+_RECEIVED_KEYS = ("valid", "sets", "positions_rx", "frames_rx")
+_FLAG_PREFIXES = ("malformed", "unknown_id", "out_of_order", "wrong_device", "error_frame", "dropped", "missing_side",
+                  "seq_reset", "faults", "timeout")
+
+
+def received(counters: dict[str, int]) -> tuple[str, int] | None:
+    """The device's own count of good frames received (its first known counter)."""
+    for k in _RECEIVED_KEYS:
+        if k in counters:
+            return k, counters[k]
+    return None
+
+
+def flagged(counters: dict[str, int]) -> dict[str, int]:
+    """Counters of frames dropped or flagged by a driver (malformed, unknown, out of order, faults ...)."""
+    return {k: v for k, v in counters.items() if v and k.startswith(_FLAG_PREFIXES)}
+
 
 def summary_table(s: TeleopSummary, title: str = "teleop summary") -> Table:
     t = Table(title=title)
@@ -32,13 +49,15 @@ def summary_table(s: TeleopSummary, title: str = "teleop summary") -> Table:
             f"{tr.median:.2f} / {tr.p99:.2f} / {tr.max:.2f} {tr.unit}",
         )
     for src in sorted(s.frames):
-        t.add_row(f"frames {src}", f"{s.frames[src]} ({s.rates_hz.get(src, 0.0):.1f} Hz)")
+        t.add_row(f"new samples per loop {src}", f"{s.frames[src]} ({s.rates_hz.get(src, 0.0):.1f} Hz)")
     for g, n in s.clamped_ticks.items():
         t.add_row(f"clamped ticks {g}", str(n))
     for dev, counters in s.device_counters.items():
-        bad = {k: v for k, v in counters.items() if v and k not in ("frames_rx", "sent", "rx")}
-        if bad:
-            t.add_row(f"counted {dev}", ", ".join(f"{k}={v}" for k, v in sorted(bad.items())))
+        rx = received(counters)
+        if rx is not None:
+            t.add_row(f"received {dev}", f"{rx[1]} {rx[0]} ({rx[1] / s.duration_s if s.duration_s else 0:.1f} Hz)")
+        bad = flagged(counters)
+        t.add_row(f"dropped/flagged {dev}", ", ".join(f"{k}={v}" for k, v in sorted(bad.items())) or "none")
     return t
 
 
@@ -53,6 +72,13 @@ def summary_lines(s: TeleopSummary) -> list[str]:
         lines.append(f"tracking {tr.group}: median={tr.median:.2f} p99={tr.p99:.2f} max={tr.max:.2f} {tr.unit}")
     lines.append("frames: " + " ".join(f"{k}={v}" for k, v in sorted(s.frames.items())))
     lines.append("clamped_ticks: " + " ".join(f"{k}={v}" for k, v in s.clamped_ticks.items()))
+    for dev, counters in s.device_counters.items():
+        rx = received(counters)
+        bad = flagged(counters)
+        lines.append(
+            f"{dev}: received {rx[0] + '=' + str(rx[1]) if rx else '-'} dropped/flagged "
+            + (" ".join(f"{k}={v}" for k, v in sorted(bad.items())) or "none")
+        )
     return lines
 
 
