@@ -15,6 +15,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from teledex.hardware.models.linkerhand_l10_table import l10_spec
+from teledex.hardware.models.linkerhand_l20_table import l20_spec
 from teledex.hardware.models.linkerhand_o6_table import o6_spec
 from teledex.hardware.models.piper_table import piper_spec
 from teledex.hardware.models.urdf_spec import JointSpec, RobotSpec, to_urdf
@@ -25,7 +27,14 @@ HAND_MOUNT_XYZ_M = (0.0, 0.0, 0.0)
 HAND_MOUNT_RPY_RAD = (0.0, 0.0, 0.0)
 
 ARM_MODELS: tuple[str, ...] = ("piper",)
-HAND_MODELS: tuple[str, ...] = ("linkerhand_o6_right", "linkerhand_o6_left")
+HAND_MODELS: tuple[str, ...] = (
+    "linkerhand_o6_right",
+    "linkerhand_o6_left",
+    "linkerhand_l10_right",
+    "linkerhand_l10_left",
+    "linkerhand_l20_right",
+    "linkerhand_l20_left",
+)
 COMBINED_MODELS: tuple[str, ...] = ("piper_linkerhand_o6_right", "piper_linkerhand_o6_left")
 MODEL_NAMES: tuple[str, ...] = ARM_MODELS + HAND_MODELS + COMBINED_MODELS
 
@@ -51,6 +60,10 @@ def build_spec(name: str) -> RobotSpec:
         return piper_spec()
     if name.startswith("linkerhand_o6_"):
         return o6_spec(name.rsplit("_", 1)[1], name)
+    if name in ("linkerhand_l10_right", "linkerhand_l10_left"):
+        return l10_spec(name.rsplit("_", 1)[1], name)
+    if name in ("linkerhand_l20_right", "linkerhand_l20_left"):
+        return l20_spec(name.rsplit("_", 1)[1], name)
     if name.startswith("piper_linkerhand_o6_"):
         side = name.rsplit("_", 1)[1]
         return _combine(piper_spec(gripper_geometry=False), o6_spec(side), name)

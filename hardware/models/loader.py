@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from teledex.hardware.errors import TeledexError
+from teledex.hardware.models import linkerhand_l10_table as l10
+from teledex.hardware.models import linkerhand_l20_table as l20
 from teledex.hardware.models import linkerhand_o6_table as o6
 from teledex.hardware.models import piper_table as piper
 from teledex.hardware.models.gen import COMBINED_MODELS, MODEL_NAMES, build_spec
@@ -119,4 +121,5 @@ def model_info(name: str) -> ModelInfo:
             piper.GRIPPER_JOINTS,
             piper.GRIPPER_STROKE_M,
         )
-    return ModelInfo(name, "hand", urdf_path(name), o6.ACTUATED, mimic, limits, o6.TIP_FRAMES, "base", "base")
+    table = l10 if name.startswith("linkerhand_l10_") else l20 if name.startswith("linkerhand_l20_") else o6
+    return ModelInfo(name, "hand", urdf_path(name), table.ACTUATED, mimic, limits, table.TIP_FRAMES, "base", "base")
