@@ -1,4 +1,6 @@
-"""``teledex validate PATH [--json FILE] [--repair] [--plot out.png]``.
+"""``teledex validate PATH [--json FILE] [--repair] [--plot out.png] [--format episode|lerobot]``.
+
+``--format lerobot`` checks a LeRobot v3.0 dataset instead (``teledex.storage.export.lerobot_validate``).
 
 Exit codes: 0 every episode valid, 1 any problem (the first bad frame is named), 2 usage
 (path missing, ``--plot`` without matplotlib).
@@ -124,10 +126,23 @@ def validate_command(
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Draw max_diff over time and its histogram (needs matplotlib).")
     ] = None,
+    fmt: Annotated[
+        str, typer.Option("--format", help="episode (our recordings) or lerobot (a LeRobot v3.0 dataset).")
+    ] = "episode",
 ) -> None:
     """Validate recorded episodes (exit 0 all valid, 1 any problem, 2 usage)."""
     console = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 120)
     err = Console(stderr=True, highlight=False, soft_wrap=True)
+    if fmt not in ("episode", "lerobot"):
+        err.print(f"error: --format must be episode or lerobot, got {escape(fmt)}")
+        raise typer.Exit(2)
+    if fmt == "lerobot":
+        if do_repair or plot is not None:
+            err.print("error: --repair and --plot apply to --format episode only")
+            raise typer.Exit(2)
+        from teledex.cli.export import run_lerobot_validate
+
+        raise typer.Exit(run_lerobot_validate(path, json_out))
     if not path.exists():
         err.print(f"error: {escape(str(path))}: no such file or directory")
         raise typer.Exit(2)
