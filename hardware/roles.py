@@ -70,7 +70,8 @@ class Intent:
     that group's joint order and units) or ``keypoints`` ((21, 3) m, MediaPipe order, canonical
     wrist frame) with ``wrist_pose`` ((4, 4) homogeneous, m, operator world frame).
     ``raw`` holds the device's own channels (e.g. 24 glove angles in deg) for recording and
-    calibration; ``buttons`` e.g. {"clutch": True}.
+    calibration; ``buttons`` e.g. {"clutch": True}. ``confidence`` (21,) in [0, 1] per keypoint
+    (None: all trusted); untrustworthy keypoints are also NaN in ``keypoints``.
     """
 
     t_capture_ns: int
@@ -81,6 +82,7 @@ class Intent:
     raw: np.ndarray | None = None
     buttons: dict[str, bool] = field(default_factory=dict)
     seq: int = 0
+    confidence: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

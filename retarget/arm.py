@@ -42,7 +42,7 @@ from teledex.hardware.errors import RetargetInfeasible, TeledexError
 # Small SO(3) helpers (numpy only, so the pure builder does not need Pinocchio).
 
 
-def rpy_to_matrix(rpy_rad: Sequence[float]) -> np.ndarray:
+def rpy_to_matrix(rpy_rad: Sequence[float] | np.ndarray) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll) for ``rpy_rad`` = (roll, pitch, yaw), rad."""
     r, p, y = (float(v) for v in rpy_rad)
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
