@@ -56,6 +56,7 @@ def lerobot_command(
     task: Annotated[str | None, typer.Option("--task", help="Task string for every episode (default: recorded).")] = None,
     crf: Annotated[int | None, typer.Option("--crf", help="Re-encode quality (h264 default 23, av1 30).")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Encoder speed preset (x264 default veryfast).")] = None,
+    reencode: Annotated[bool, typer.Option("--reencode", help="Re-encode video even where a remux is possible.")] = False,
 ) -> None:
     from teledex.storage.export import AppendMismatch
     from teledex.storage.export.lerobot import EpisodeExport, export_lerobot
@@ -73,7 +74,7 @@ def lerobot_command(
 
     try:
         res = export_lerobot(paths, out, fps=fps, codec=codec, append=append, allow_gaps=allow_gaps, task=task,
-                             crf=crf, preset=preset, progress=show)
+                             crf=crf, preset=preset, reencode=reencode, progress=show)
     except AppendMismatch as e:
         raise _usage(err, str(e)) from e
     rate = res.frames_added / res.seconds if res.seconds > 0 else 0.0

@@ -419,8 +419,10 @@ class _VideoFiles:
         created: list[Path],
         crf: int | None,
         preset: str | None,
+        force_encode: bool = False,
     ) -> None:
         self.root = root
+        self.force_encode = force_encode
         self.key = key
         self.fps = int(fps)
         self.codec = codec
@@ -499,7 +501,8 @@ class _VideoFiles:
         n = len(plan.idx)
         a = int(plan.idx[0])
         remux = (
-            self.codec == "h264"
+            not self.force_encode
+            and self.codec == "h264"
             and pk.codec == "h264"
             and pk.pix_fmt == "yuv420p"
             and plan.consecutive
@@ -766,6 +769,7 @@ def export_lerobot(
     task: str | None = None,
     crf: int | None = None,
     preset: str | None = None,
+    reencode: bool = False,
     progress: Callable[[EpisodeExport], None] | None = None,
 ) -> LeRobotExport:
     """Export the episodes at or below ``sources`` into the LeRobot v3.0 dataset ``out``.
@@ -775,7 +779,7 @@ def export_lerobot(
     features and cameras (AppendMismatch otherwise). ``allow_gaps``: fill grid points without
     a frame within half a period with the nearest frame instead of refusing the episode.
     ``task``: override every episode's task string. ``crf``/``preset``: re-encode quality and
-    speed. ``progress``: called after each episode. Every source episode is checked before
+    speed; ``reencode``: re-encode even where remuxing is possible. ``progress``: called after each episode. Every source episode is checked before
     anything is written; a failure while writing removes what this call wrote.
     """
     t_start = time.monotonic()
@@ -819,7 +823,8 @@ def export_lerobot(
         work.mkdir(parents=True)
     created: list[Path] = []
     try:
-        result = _write(work, eps, plans, the_fps, codec, features, existing, created, crf, preset, progress)
+        result = _write(work, eps, plans, the_fps, codec, features, existing, created, crf, preset, reencode,
+                        progress)
     except BaseException:
         if existing is None:
             shutil.rmtree(work, ignore_errors=True)
@@ -849,6 +854,7 @@ def _write(
     created: list[Path],
     crf: int | None,
     preset: str | None,
+    reencode: bool,
     progress: Callable[[EpisodeExport], None] | None,
 ) -> LeRobotExport:
     import pyarrow as pa
@@ -866,7 +872,7 @@ def _write(
         k: _VideoFiles(
             root, k, fps, codec,
             _next_cf(existing.video_cf[k]) if existing and existing.video_cf.get(k, (0, -1))[1] >= 0 else (0, 0),
-            created, crf, preset,
+            created, crf, preset, reencode,
         )
         for k in video_keys
     }
