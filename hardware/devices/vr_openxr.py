@@ -1,0 +1,554 @@
+"""VR hand tracking (OpenXR 26-joint hands, PICO / Quest style) as JSON over UDP.
+
+Wire format (ours, modelled on the XRoboToolkit "Tracking" payload, facts 4.3). One UDP
+datagram (UTF-8 JSON, at most ``max_bytes``) per headset frame, sent to 127.0.0.1:9763 by
+default::
+
+    {"functionName": "Tracking",
+     "value": {                                   # an object, or the same as a JSON string
+       "seq": 1234,                               # optional, ours: sender frame counter
+       "timeStampNs": 1712345678901234,           # sender clock, ns
+       "Head": {"pose": "x,y,z,qx,qy,qz,qw", "status": 1},
+       "Controller": {"left":  {"grip": 0.0, "trigger": 0.0, "pose": "x,y,z,qx,qy,qz,qw"},
+                      "right": {"grip": 1.0, "trigger": 0.0, "pose": "..."}},
+       "Hand": {"rightHand": {"isActive": 1, "count": 26, "scale": 1.0, "timeStampNs": ...,
+                              "HandJointLocations": [{"p": "x,y,z,qx,qy,qz,qw", "s": 15, "r": 0.009},
+                                                     ... 26 entries in OpenXR order (facts 4.1)]},
+                "leftHand": {...}}}}
+
+``s`` flags: bit0 orientation valid, bit1 position valid, bit2 orientation tracked, bit3
+position tracked. ``r`` (radius, m) is optional. Every field but ``Hand.<side>Hand`` is
+optional; unknown keys are ignored (XRoboToolkit also sends ``Body``, ``Motion``, ``Input``).
+
+Frames. The headset reports a Unity-style **left-handed** frame: X right, Y up, Z forward, metres,
+origin at the head pose when the app started. We convert to a right-handed robot-style frame
+(x forward, y left, z up, same origin) with::
+
+    p_robot = M p_unity,  M = [[0, 0, 1], [-1, 0, 0], [0, 1, 0]]        (det M = -1)
+    R_robot = M R_unity F,  F = diag(1, 1, -1)
+
+``R_unity`` is the matrix of the Unity quaternion by the standard formula; the trailing ``F``
+turns the (left-handed) Unity joint frame back into a right-handed one with OpenXR's axis
+meaning (-Z along the bone towards the tip, +Y out of the back of the hand). The handedness
+of a real device's stream is **unverified** (facts 4.3): check it once with ``teledex
+calibrate`` (a right hand must come out as a right hand).
+
+What ``read()`` gives (:class:`~teledex.hardware.roles.Intent`): ``keypoints`` (21, 3) m in the
+canonical wrist frame of :mod:`teledex.retarget.keypoints` (OpenXR 26 -> MediaPipe 21; the
+palm and finger metacarpals are dropped), invalid joints (position-valid bit clear) as NaN
+with confidence 0; ``confidence`` (21,) 1.0 tracked, 0.6 valid but inferred, 0.0 invalid;
+``wrist_pose`` (4, 4) the canonical wrist frame in the robot-style operator world frame
+(``world = R @ kp + t``); ``buttons`` {"clutch", "tracked", "trigger"}; ``raw`` the 26 joint
+positions (m, robot-style world frame) flattened (78,). While the hand is not tracked
+(``isActive`` 0, or the wrist / index / middle MCP invalid) intents still arrive, with
+``keypoints`` / ``wrist_pose`` None and ``buttons["tracked"]`` False: the strategy then holds.
+``t_capture_ns`` is the sender's ``timeStampNs`` (the hand's, else the packet's) mapped onto
+our monotonic clock by :class:`~teledex.sync.clock.OffsetEstimator`; without a sender stamp,
+our receive time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from teledex.hardware.base import DeviceBase
+from teledex.hardware.errors import DeviceTimeout, DeviceUnavailable
+from teledex.hardware.roles import Intent
+from teledex.sync.clock import OffsetEstimator
+
+DEFAULT_PORT = 9763
+MAX_UDP_PAYLOAD = 65507
+N_JOINTS = 26
+MAX_ABS_POS_M = 20.0  # a tracked joint this far from the origin is not a hand
+QUAT_NORM_TOL = 0.05
+#: Unity (x right, y up, z fwd; left-handed) -> robot-style (x fwd, y left, z up) positions
+UNITY_TO_ROBOT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+FLIP_Z = np.diag([1.0, 1.0, -1.0])
+POS_VALID, POS_TRACKED = 0b0010, 0b1000
+ORI_VALID, ORI_TRACKED = 0b0001, 0b0100
+CONF_TRACKED, CONF_INFERRED = 1.0, 0.6
+HAND_KEYS = {"right": "rightHand", "left": "leftHand"}
+
+
+class MalformedPacket(ValueError):
+    """A datagram that is not a valid tracking packet. ``reason``: oversize, not_utf8, not_json,
+    structure, wrong_function, wrong_type, non_finite, out_of_range, bad_count, bad_quaternion,
+    bad_flags."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        self.reason = reason
+        super().__init__(f"VR tracking packet {reason}: {detail}")
+
+
+@dataclass(frozen=True)
+class HandSample:
+    """One hand of a packet, as sent (Unity frame): ``positions_m`` (26, 3), ``orientations_xyzw``
+    (26, 4), ``flags`` (26,) int, ``radii_m`` (26,) (NaN when absent)."""
+
+    active: bool
+    positions_m: np.ndarray
+    orientations_xyzw: np.ndarray
+    flags: np.ndarray
+    radii_m: np.ndarray
+    timestamp_ns: int | None = None
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class ControllerSample:
+    grip: float = 0.0
+    trigger: float = 0.0
+    pose: np.ndarray | None = None  # (7,) Unity frame
+
+
+@dataclass(frozen=True)
+class VrPacket:
+    seq: int | None
+    timestamp_ns: int | None
+    head_pose: np.ndarray | None  # (7,) x, y, z, qx, qy, qz, qw, Unity frame
+    hands: dict[str, HandSample] = field(default_factory=dict)
+    controllers: dict[str, ControllerSample] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# Parsing (strict).
+
+
+def _number(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise MalformedPacket("wrong_type", f"{where} is {type(v).__name__}, a number expected")
+    f = float(v)
+    if not math.isfinite(f):
+        raise MalformedPacket("non_finite", f"{where} = {v}")
+    return f
+
+
+def _int(v: Any, where: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise MalformedPacket("wrong_type", f"{where} is {type(v).__name__}, an integer expected")
+    return int(v)
+
+
+def parse_pose(s: Any, where: str) -> np.ndarray:
+    """``"x,y,z,qx,qy,qz,qw"`` -> (7,) float64; position bounded, quaternion normalised."""
+    if not isinstance(s, str):
+        raise MalformedPacket("wrong_type", f"{where} is {type(s).__name__}, a pose string expected")
+    parts = s.split(",")
+    if len(parts) != 7:
+        raise MalformedPacket("structure", f"{where} has {len(parts)} values, 7 expected")
+    try:
+        v = np.array([float(x) for x in parts], dtype=np.float64)
+    except ValueError:
+        raise MalformedPacket("wrong_type", f"{where} = {s[:80]!r} is not 7 numbers") from None
+    if not np.all(np.isfinite(v)):
+        raise MalformedPacket("non_finite", f"{where} = {s[:80]!r}")
+    if np.any(np.abs(v[:3]) > MAX_ABS_POS_M):
+        raise MalformedPacket("out_of_range", f"{where} position {v[:3]} beyond {MAX_ABS_POS_M} m")
+    n = float(np.linalg.norm(v[3:]))
+    if abs(n - 1.0) > QUAT_NORM_TOL:
+        raise MalformedPacket("bad_quaternion", f"{where} quaternion norm {n:.3f}")
+    v[3:] /= n
+    return v
+
+
+def _parse_hand(obj: Any, where: str) -> HandSample:
+    if not isinstance(obj, dict):
+        raise MalformedPacket("structure", f"{where} is {type(obj).__name__}, an object expected")
+    active = obj.get("isActive", 1)
+    if isinstance(active, bool):
+        active = int(active)
+    if not isinstance(active, int) or active not in (0, 1):
+        raise MalformedPacket("wrong_type", f"{where}.isActive = {active!r}, 0 or 1 expected")
+    ts = obj.get("timeStampNs")
+    ts_i = _int(ts, f"{where}.timeStampNs") if ts is not None else None
+    scale = _number(obj.get("scale", 1.0), f"{where}.scale")
+    joints = obj.get("HandJointLocations")
+    count = obj.get("count", N_JOINTS if isinstance(joints, list) else None)
+    pos = np.full((N_JOINTS, 3), np.nan)
+    quat = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (N_JOINTS, 1))
+    flags = np.zeros(N_JOINTS, dtype=np.int64)
+    radii = np.full(N_JOINTS, np.nan)
+    if not active and joints is None:
+        return HandSample(False, pos, quat, flags, radii, ts_i, scale)
+    if not isinstance(joints, list):
+        raise MalformedPacket("structure", f"{where}.HandJointLocations missing or not a list")
+    if _int(count, f"{where}.count") != N_JOINTS or len(joints) != N_JOINTS:
+        raise MalformedPacket("bad_count", f"{where}: count {count}, {len(joints)} joints; {N_JOINTS} expected")
+    for j, jo in enumerate(joints):
+        w = f"{where}.HandJointLocations[{j}]"
+        if not isinstance(jo, dict) or "p" not in jo:
+            raise MalformedPacket("structure", f"{w} needs 'p'")
+        s = _int(jo.get("s", 0b1111), f"{w}.s")
+        if not 0 <= s <= 0xFFFF:
+            raise MalformedPacket("bad_flags", f"{w}.s = {s}")
+        v = parse_pose(jo["p"], f"{w}.p")
+        pos[j] = v[:3]
+        quat[j] = v[3:]
+        flags[j] = s
+        if "r" in jo:
+            r = _number(jo["r"], f"{w}.r")
+            if not 0.0 <= r <= 0.2:
+                raise MalformedPacket("out_of_range", f"{w}.r = {r} m")
+            radii[j] = r
+    return HandSample(bool(active), pos, quat, flags, radii, ts_i, scale)
+
+
+def _parse_controller(obj: Any, where: str) -> ControllerSample:
+    if not isinstance(obj, dict):
+        raise MalformedPacket("structure", f"{where} is {type(obj).__name__}, an object expected")
+    vals = {}
+    for k in ("grip", "trigger"):
+        v = _number(obj.get(k, 0.0), f"{where}.{k}")
+        if not -0.01 <= v <= 1.01:
+            raise MalformedPacket("out_of_range", f"{where}.{k} = {v} (0..1 expected)")
+        vals[k] = min(max(v, 0.0), 1.0)
+    pose = parse_pose(obj["pose"], f"{where}.pose") if "pose" in obj else None
+    return ControllerSample(vals["grip"], vals["trigger"], pose)
+
+
+def parse_packet(data: bytes, max_bytes: int = MAX_UDP_PAYLOAD) -> VrPacket:
+    """Parse one tracking datagram (see the module docstring); raises :class:`MalformedPacket`."""
+    if len(data) > max_bytes:
+        raise MalformedPacket("oversize", f"{len(data)} bytes > {max_bytes}")
+    try:
+        text = bytes(data).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise MalformedPacket("not_utf8", str(e)) from None
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise MalformedPacket("not_json", str(e)) from None
+    if not isinstance(doc, dict):
+        raise MalformedPacket("structure", "top level must be an object")
+    fn = doc.get("functionName", "Tracking")
+    if fn != "Tracking":
+        raise MalformedPacket("wrong_function", f"functionName {fn!r}, 'Tracking' expected")
+    value = doc.get("value")
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except (json.JSONDecodeError, RecursionError) as e:
+            raise MalformedPacket("not_json", f"value: {e}") from None
+    if not isinstance(value, dict):
+        raise MalformedPacket("structure", "'value' must be an object (or a JSON string of one)")
+    seq = value.get("seq")
+    seq_i = _int(seq, "seq") if seq is not None else None
+    ts = value.get("timeStampNs")
+    ts_i = _int(ts, "timeStampNs") if ts is not None else None
+    head = None
+    if "Head" in value:
+        h = value["Head"]
+        if not isinstance(h, dict):
+            raise MalformedPacket("structure", "Head is not an object")
+        if "pose" in h:
+            head = parse_pose(h["pose"], "Head.pose")
+    hands: dict[str, HandSample] = {}
+    hand_obj = value.get("Hand")
+    if hand_obj is not None:
+        if not isinstance(hand_obj, dict):
+            raise MalformedPacket("structure", "Hand is not an object")
+        for side, key in HAND_KEYS.items():
+            if key in hand_obj and hand_obj[key] is not None:
+                hands[side] = _parse_hand(hand_obj[key], f"Hand.{key}")
+    controllers: dict[str, ControllerSample] = {}
+    ctl = value.get("Controller")
+    if ctl is not None:
+        if not isinstance(ctl, dict):
+            raise MalformedPacket("structure", "Controller is not an object")
+        for side in ("left", "right"):
+            if side in ctl and ctl[side] is not None:
+                controllers[side] = _parse_controller(ctl[side], f"Controller.{side}")
+    return VrPacket(seq_i, ts_i, head, hands, controllers)
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames and keypoints.
+
+
+def unity_to_robot_points(p_unity: np.ndarray) -> np.ndarray:
+    """(..., 3) Unity-frame points -> robot-style frame (x fwd, y left, z up), m."""
+    return np.asarray(p_unity, dtype=np.float64) @ UNITY_TO_ROBOT.T
+
+
+def unity_to_robot_rotation(R_unity: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) Unity rotation matrix -> right-handed rotation in the robot-style frame."""
+    return UNITY_TO_ROBOT @ np.asarray(R_unity, dtype=np.float64) @ FLIP_Z
+
+
+def unity_pose_to_robot(pose7: np.ndarray) -> np.ndarray:
+    """(7,) Unity ``x, y, z, qx, qy, qz, qw`` -> (4, 4) robot-style homogeneous pose."""
+    from teledex.hardware.sim.keypoint_clips import quat_to_matrix
+
+    T = np.eye(4)
+    T[:3, :3] = unity_to_robot_rotation(quat_to_matrix(pose7[3:]))
+    T[:3, 3] = unity_to_robot_points(pose7[:3])
+    return T
+
+
+@dataclass(frozen=True)
+class HandKeypoints:
+    """A hand sample converted: ``keypoints`` (21, 3) canonical wrist frame (NaN where invalid) or
+    None; ``wrist_pose`` (4, 4) robot-style world or None; ``confidence`` (21,); ``world_m``
+    (26, 3) robot-style world positions (NaN where invalid); ``tracked``."""
+
+    keypoints: np.ndarray | None
+    wrist_pose: np.ndarray | None
+    confidence: np.ndarray
+    world_m: np.ndarray
+    tracked: bool
+
+
+def hand_keypoints(sample: HandSample) -> HandKeypoints:
+    """OpenXR 26 (Unity frame) -> MediaPipe 21 in the canonical wrist frame + the wrist pose."""
+    from teledex.retarget import keypoints as kpmod
+
+    world = unity_to_robot_points(sample.positions_m)
+    pos_valid = (sample.flags & POS_VALID) != 0
+    world[~pos_valid] = np.nan
+    idx = list(kpmod.OPENXR26_TO_MP21)
+    flags21 = sample.flags[idx]
+    conf = np.where((flags21 & POS_VALID) == 0, 0.0, np.where((flags21 & POS_TRACKED) != 0, CONF_TRACKED, CONF_INFERRED))
+    if not sample.active:
+        return HandKeypoints(None, None, np.zeros(21), world, False)
+    kp_world = world[idx]
+    try:
+        R, o = kpmod.wrist_frame(kp_world)
+    except ValueError:
+        return HandKeypoints(None, None, conf, world, False)
+    kp = (kp_world - o) @ R  # NaN rows stay NaN
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = o
+    return HandKeypoints(kp, T, conf, world, True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The device.
+
+
+class VrOpenXRHand(DeviceBase):
+    """Operator device: one hand (``side``) + a clutch button from a headset's UDP tracking stream.
+
+    ``clutch_controller`` / ``clutch_input`` pick the controller value used as the clutch
+    (pressed when >= ``clutch_threshold``). Packets whose ``seq`` (or, without one, sender
+    stamp) does not increase are dropped as ``out_of_order`` (a jump back by more than
+    ``reset_gap`` frames / ``reset_gap_s`` is a sender restart: ``seq_reset``, and the clock
+    offset is re-estimated). ``port=0`` binds an ephemeral port (see ``port`` after connect).
+    ``read()`` returns the newest intent, None before the first packet, and raises
+    :class:`DeviceTimeout` once packets stopped for longer than ``timeout_s``.
+
+    Counters: ``rx``, ``valid``, ``malformed`` / ``malformed_<reason>``, ``out_of_order``,
+    ``seq_reset``, ``missing_side`` (valid packet without our hand), ``untracked`` (our hand
+    not tracked), ``invalid_joints`` (keypoints flagged invalid, summed), ``inferred_joints``.
+    """
+
+    def __init__(
+        self,
+        name: str = "vr",
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        side: str = "right",
+        timeout_s: float = 0.25,
+        clutch_controller: str | None = None,
+        clutch_input: str = "grip",
+        clutch_threshold: float = 0.5,
+        max_bytes: int = MAX_UDP_PAYLOAD,
+        reset_gap: int = 1000,
+        reset_gap_s: float = 1.0,
+    ) -> None:
+        super().__init__(name)
+        if side not in HAND_KEYS:
+            raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+        if clutch_input not in ("grip", "trigger"):
+            raise ValueError(f"clutch_input must be 'grip' or 'trigger', got {clutch_input!r}")
+        self.side = side
+        self.host = host
+        self.port = int(port)
+        self.timeout_s = float(timeout_s)
+        self.clutch_controller = clutch_controller or side
+        self.clutch_input = clutch_input
+        self.clutch_threshold = float(clutch_threshold)
+        self.max_bytes = int(max_bytes)
+        self.reset_gap = int(reset_gap)
+        self.reset_gap_ns = int(reset_gap_s * 1e9)
+        self.clock = OffsetEstimator()
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._cond = threading.Condition()
+        self._latest: Intent | None = None
+        self._last_seq: int | None = None
+        self._last_ts: int | None = None
+        self._n_valid = 0
+        self.last_packet: VrPacket | None = None
+        self.head_pose: np.ndarray | None = None  # (4, 4) robot-style, newest
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def _open(self) -> None:
+        try:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind((self.host, self.port))
+        except OSError as e:
+            raise DeviceUnavailable(f"{self.name}: cannot bind UDP {self.host}:{self.port}: {e}") from e
+        sock.settimeout(0.05)
+        self._sock = sock
+        self.port = sock.getsockname()[1]
+        self._latest = None
+        self._last_seq = self._last_ts = None
+        self._n_valid = 0
+        self.clock = OffsetEstimator()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._rx_loop, name=f"{self.name}-udp", daemon=True)
+        self._thread.start()
+
+    def _shutdown(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _rx_loop(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        while not self._stop.is_set():
+            try:
+                data, _addr = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                self.count("rx_error")
+                time.sleep(0.01)
+                continue
+            t_ns = time.monotonic_ns()
+            self.count("rx")
+            try:
+                self.on_datagram(data, t_ns)
+            except MalformedPacket as e:
+                self.count("malformed")
+                self.count(f"malformed_{e.reason}")
+            except Exception:  # noqa: BLE001 - never let the receive thread die
+                self.count("malformed")
+                self.count("malformed_internal")
+
+    # -- one datagram ----------------------------------------------------------------------------
+    def _in_order(self, seq: int | None, ts: int | None) -> bool:
+        """Order check on seq (else the sender stamp); updates the state. Call under the lock."""
+        if seq is not None and self._last_seq is not None and seq <= self._last_seq:
+            if self._last_seq - seq > self.reset_gap:
+                self.count("seq_reset")
+                self.clock = OffsetEstimator()
+                self._last_ts = None
+            else:
+                self.count("out_of_order")
+                return False
+        elif seq is None and ts is not None and self._last_ts is not None and ts <= self._last_ts:
+            if self._last_ts - ts > self.reset_gap_ns:
+                self.count("seq_reset")
+                self.clock = OffsetEstimator()
+            else:
+                self.count("out_of_order")
+                return False
+        if seq is not None:
+            self._last_seq = seq
+        if ts is not None:
+            self._last_ts = ts
+        return True
+
+    def on_datagram(self, data: bytes, t_rx_ns: int) -> Intent | None:
+        """Parse and accept one datagram received at ``t_rx_ns``; the new intent or None."""
+        pkt = parse_packet(data, max_bytes=self.max_bytes)
+        hand = pkt.hands.get(self.side)
+        if hand is None:
+            self.count("missing_side")
+            return None
+        ts = hand.timestamp_ns if hand.timestamp_ns is not None else pkt.timestamp_ns
+        hk = hand_keypoints(hand)
+        ctl = pkt.controllers.get(self.clutch_controller)
+        value = 0.0 if ctl is None else (ctl.grip if self.clutch_input == "grip" else ctl.trigger)
+        trig = ctl.trigger if ctl is not None else 0.0
+        with self._cond:
+            if not self._in_order(pkt.seq, ts):
+                return None
+            if ts is not None:
+                self.clock.add(ts, t_rx_ns)
+                t_cap = min(self.clock.to_local(ts), t_rx_ns)
+            else:
+                t_cap = t_rx_ns
+            self._n_valid += 1
+            intent = Intent(
+                t_capture_ns=int(t_cap),
+                source=self.name,
+                keypoints=hk.keypoints,
+                wrist_pose=hk.wrist_pose,
+                raw=hk.world_m.reshape(-1),
+                buttons={"clutch": bool(value >= self.clutch_threshold), "tracked": hk.tracked,
+                         "trigger": bool(trig >= 0.5)},
+                seq=pkt.seq if pkt.seq is not None else self._n_valid,
+                confidence=hk.confidence,
+            )
+            self._latest = intent
+            self.last_packet = pkt
+            if pkt.head_pose is not None:
+                self.head_pose = unity_pose_to_robot(pkt.head_pose)
+            self._cond.notify_all()
+        self.count("valid")
+        if not hk.tracked:
+            self.count("untracked")
+        else:
+            bad = int(np.sum(hk.confidence == 0.0))
+            inferred = int(np.sum(hk.confidence == CONF_INFERRED))
+            if bad:
+                self.count("invalid_joints", bad)
+            if inferred:
+                self.count("inferred_joints", inferred)
+        return intent
+
+    # -- reading ---------------------------------------------------------------------------------
+    def read(self) -> Intent | None:
+        """Newest intent, None before the first packet; DeviceTimeout if the stream stopped."""
+        self._require_connected()
+        with self._cond:
+            latest = self._latest
+        if latest is None:
+            return None
+        age_s = (time.monotonic_ns() - latest.t_capture_ns) * 1e-9
+        if age_s > self.timeout_s:
+            raise DeviceTimeout(
+                f"{self.name}: no valid VR tracking packet on UDP {self.host}:{self.port} for {age_s:.3f} s "
+                f"(timeout {self.timeout_s:.3f} s)"
+            )
+        return latest
+
+    def wait_first(self, timeout_s: float = 2.0) -> Intent:
+        """Block until the first valid packet carrying our hand; DeviceTimeout otherwise."""
+        self._require_connected()
+        with self._cond:
+            ok = self._cond.wait_for(lambda: self._latest is not None, timeout=timeout_s)
+            latest = self._latest
+        if not ok or latest is None:
+            raise DeviceTimeout(
+                f"{self.name}: no valid {self.side}-hand VR tracking packet on UDP {self.host}:{self.port} "
+                f"within {timeout_s:.2f} s (stats {self.stats()})"
+            )
+        return latest
+
+    def wait_newer(self, seq: int, timeout_s: float = 1.0) -> Intent | None:
+        """Block until an intent with a seq other than ``seq`` arrives (None on timeout)."""
+        self._require_connected()
+        with self._cond:
+            self._cond.wait_for(lambda: self._latest is not None and self._latest.seq != seq, timeout=timeout_s)
+            latest = self._latest
+        return latest if latest is not None and latest.seq != seq else None

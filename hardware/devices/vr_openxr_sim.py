@@ -1,0 +1,190 @@
+"""A simulated headset: replays a keypoint clip as VR tracking datagrams over UDP.
+
+Speaks the wire format of :mod:`teledex.hardware.devices.vr_openxr` (the ``value`` is sent as a
+JSON string, as XRoboToolkit does). Each packet carries the clip's hand (its ``side``) sampled
+at the send time, both controllers' ``grip`` / ``trigger``, the head pose, ``seq`` (0, 1, 2 ...)
+and ``timeStampNs`` on a sender clock = our monotonic clock + ``clock_offset_ns`` (a different
+clock on purpose, so the receiver's offset estimation is exercised). Packets go out at
+``rate_hz`` (72 Hz by default, a Quest / PICO frame rate) with +-``jitter_s`` send-time jitter.
+
+``cue(segment)`` restarts the playback at the start of a named clip segment and loops inside
+it (``teledex calibrate --sim`` uses it to hold the pose it asks for); ``cue(None)`` plays the
+whole clip again. ``pause()`` / ``resume()`` make the headset go silent.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import socket
+import threading
+import time
+from types import TracebackType
+from typing import Any, Self
+
+import numpy as np
+
+from teledex.hardware.devices.vr_openxr import HAND_KEYS, N_JOINTS
+from teledex.hardware.sim.keypoint_clips import KeypointClip
+
+
+def _pose_str(p: np.ndarray, q: np.ndarray) -> str:
+    return ",".join(f"{float(v):.5f}" for v in (*p, *q))
+
+
+def encode_packet(
+    frame: dict[str, Any],
+    side: str,
+    seq: int | None = None,
+    timestamp_ns: int | None = None,
+    radii_m: np.ndarray | None = None,
+    value_as_string: bool = True,
+) -> bytes:
+    """One tracking datagram from a clip frame (``KeypointClip.sample`` output) for hand ``side``."""
+    pos, quat, flags = frame["positions_m"], frame["orientations_xyzw"], frame["flags"]
+    joints = []
+    for j in range(N_JOINTS):
+        jo: dict[str, Any] = {"p": _pose_str(pos[j], quat[j]), "s": int(flags[j])}
+        if radii_m is not None:
+            jo["r"] = round(float(radii_m[j]), 4)
+        joints.append(jo)
+    hand: dict[str, Any] = {
+        "isActive": 1 if frame["active"] else 0,
+        "count": N_JOINTS,
+        "scale": 1.0,
+        "HandJointLocations": joints,
+    }
+    if timestamp_ns is not None:
+        hand["timeStampNs"] = int(timestamp_ns)
+    head = frame["head_pose"]
+    grip, trig = frame["grip"], frame["trigger"]
+    value: dict[str, Any] = {
+        "Head": {"pose": _pose_str(head[:3], head[3:]), "status": 1},
+        "Controller": {
+            "left": {"grip": round(float(grip[0]), 4), "trigger": round(float(trig[0]), 4)},
+            "right": {"grip": round(float(grip[1]), 4), "trigger": round(float(trig[1]), 4)},
+        },
+        "Hand": {HAND_KEYS[side]: hand},
+    }
+    if seq is not None:
+        value["seq"] = int(seq)
+    if timestamp_ns is not None:
+        value["timeStampNs"] = int(timestamp_ns)
+    inner: Any = json.dumps(value, separators=(",", ":")) if value_as_string else value
+    return json.dumps({"functionName": "Tracking", "value": inner}, separators=(",", ":")).encode("utf-8")
+
+
+class VrOpenXRSimulator:
+    """Sends ``clip`` to ``host:port`` from a daemon thread; ``sent`` counts packets."""
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        clip: KeypointClip,
+        side: str | None = None,
+        rate_hz: float = 72.0,
+        jitter_s: float = 0.0005,
+        clock_offset_ns: int = 123_456_789_000,
+        start_s: float = 0.0,
+        seed: int | None = 0,
+    ) -> None:
+        if rate_hz <= 0:
+            raise ValueError("rate_hz must be > 0")
+        self.side = side or clip.side
+        if self.side not in HAND_KEYS:
+            raise ValueError(f"side must be 'left' or 'right', got {self.side!r}")
+        self.host = host
+        self.port = int(port)
+        self.clip = clip
+        self.rate_hz = float(rate_hz)
+        self.jitter_s = float(jitter_s)
+        self.clock_offset_ns = int(clock_offset_ns)
+        self._rng = random.Random(seed)
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._paused = threading.Event()
+        self._lock = threading.Lock()
+        self._window: tuple[float, float] | None = None
+        self._t0 = time.monotonic() - float(start_s)
+        self.sent = 0
+        self.seq = 0
+        self.segment: str | None = None
+
+    # -- control ---------------------------------------------------------------------------------
+    def start(self) -> Self:
+        if self._thread is not None:
+            return self
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="vr-sim", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def pause(self) -> None:
+        self._paused.set()
+
+    def resume(self) -> None:
+        self._paused.clear()
+
+    def cue(self, segment: str | None) -> None:
+        """Play only ``segment`` (looping inside it) from its start; None: the whole clip."""
+        with self._lock:
+            self._window = None if segment is None else self.clip.segment(segment)
+            self.segment = segment
+            self._t0 = time.monotonic()
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
+
+    def clip_time(self, now_s: float | None = None) -> float:
+        """The clip time (s) being played at monotonic time ``now_s``."""
+        now = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            el = now - self._t0
+            if self._window is None:
+                return el % self.clip.duration_s
+            a, b = self._window
+            return a + (el % max(b - a, 1e-6))
+
+    def packet(self, now_s: float | None = None) -> bytes:
+        frame = self.clip.sample(self.clip_time(now_s))
+        return encode_packet(
+            frame, self.side, seq=self.seq, timestamp_ns=time.monotonic_ns() + self.clock_offset_ns,
+            radii_m=self.clip.radii_m,
+        )
+
+    def _run(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if not self._paused.is_set():
+                try:
+                    sock.sendto(self.packet(now), (self.host, self.port))
+                    self.sent += 1
+                except OSError:
+                    pass  # nobody listening yet: keep going
+                self.seq += 1
+            next_t += period
+            if next_t < now - period:
+                next_t = now  # fell behind: do not burst
+            jitter = self._rng.uniform(-self.jitter_s, self.jitter_s) if self.jitter_s > 0 else 0.0
+            self._stop.wait(max(0.0, next_t + jitter - time.monotonic()))
