@@ -108,6 +108,21 @@ def _build_glove(cfg: Any, name: str) -> Any:
     )
 
 
+def _build_realsense(cfg: Any, name: str) -> Any:
+    return _lazy("teledex.hardware.cameras.realsense:RealSenseCamera")(
+        name=name, model=cfg.model, serial=cfg.serial, width=cfg.width, height=cfg.height, fps=cfg.fps,
+        depth=cfg.depth,
+    )
+
+
+def _build_sim_camera(cfg: Any, name: str) -> Any:
+    """A sim camera without a world feed (renders the initial scene); ``SimBackend.build_cameras``
+    builds the ones fed from the running world."""
+    return _lazy("teledex.hardware.cameras.sim:SimCamera")(
+        name=name, view=cfg.view, width=cfg.width, height=cfg.height, fps=cfg.fps
+    )
+
+
 _BUILTIN: dict[str, HardwareType] = {
     t.type_name: t
     for t in (
@@ -115,6 +130,8 @@ _BUILTIN: dict[str, HardwareType] = {
         HardwareType("linkerhand", "hand", _schema("LinkerHandConfig"), _build_linkerhand),
         HardwareType("piper_leader", "operator_arm", _schema("PiperLeaderConfig"), _build_leader),
         HardwareType("udexreal_glove", "operator_hand", _schema("UdexRealGloveConfig"), _build_glove),
+        HardwareType("realsense", "camera", _schema("RealSenseConfig"), _build_realsense),
+        HardwareType("sim", "camera", _schema("SimCameraConfig"), _build_sim_camera),
     )
 }
 

@@ -2,6 +2,8 @@
 
 ``Rig(loaded, sim=True)`` runs every real driver against the wire-level simulators of
 ``teledex.hardware.sim.backend``. Closing always holds the robot first (the safe stop).
+``cameras=True`` also builds and connects the cameras (the preset's ``cameras``, or under
+``--sim`` its ``sim.cameras`` rendered from the simulated world); teleop leaves them off.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from teledex.presets.loader import LoadedPreset
 
 
 class Rig:
-    def __init__(self, loaded: LoadedPreset, sim: bool = False, physics: str = "pybullet") -> None:
+    def __init__(
+        self, loaded: LoadedPreset, sim: bool = False, physics: str = "pybullet", cameras: bool = False
+    ) -> None:
         from teledex.hardware.sim.backend import SimBackend
 
         self.loaded = loaded
@@ -32,6 +36,15 @@ class Rig:
             self.operators["arm"] = registry.build(self.leader_cfg, "leader")
         if self.glove_cfg is not None:
             self.operators["hand"] = registry.build(self.glove_cfg, "glove")
+        self.cameras: dict[str, Any] = {}
+        self.camera_cfgs: dict[str, Any] = {}
+        if cameras:
+            if self.backend is not None:
+                self.camera_cfgs = dict(p.sim.cameras)
+                self.cameras = self.backend.build_cameras()
+            else:
+                self.camera_cfgs = dict(p.cameras)
+                self.cameras = {n: registry.build(c, n) for n, c in p.cameras.items()}
         self._open: list[Any] = []
 
     @property
@@ -50,7 +63,10 @@ class Rig:
                 self.backend.start_operator_sims(
                     self.leader_cfg, self.operators.get("arm"), self.glove_cfg, self.operators.get("hand")
                 )
-            for dev in self.operators.values():
+            for dev in self.cameras.values():
+                dev.connect()
+                self._open.append(dev)
+            for dev in (*self.operators.values(), *self.cameras.values()):
                 wait_first = getattr(dev, "wait_first", None)
                 if wait_first is not None:
                     wait_first(max(1.0, 4 * getattr(dev, "timeout_s", 0.25)))

@@ -197,11 +197,51 @@ class RecordConfig:
         f.range("crf", self.crf, 0, 51)
 
 
+#: which simulated source a fault hits, and which fault kinds each one supports
+SIM_FAULT_SOURCES: dict[str, tuple[str, ...]] = {
+    "arm": ("stall",),
+    "hand": ("stall",),
+    "leader": ("stall",),
+    "glove": ("stall", "drop", "clock_offset"),
+    "camera": ("stall", "drop"),
+}
+
+
+@dataclass(frozen=True)
+class SimFault:
+    """One fault injected into the simulated rig (``--sim`` only); times from the start of each episode.
+
+    ``stall``: the source goes silent from ``at_s`` for ``duration_s`` (s). ``drop``: each
+    packet / frame is lost with probability ``rate`` (0..1). ``clock_offset``: from ``at_s`` on,
+    the source's own clock (the glove's ``TimestampMs``) reads ``offset_ms`` off.
+    """
+
+    source: Literal["arm", "hand", "leader", "glove", "camera"]
+    kind: Literal["stall", "drop", "clock_offset"]
+    at_s: float = 0.0
+    duration_s: float = 0.0
+    rate: float = 0.0
+    offset_ms: float = 0.0
+
+    def check(self, f: _Ctx) -> None:
+        allowed = SIM_FAULT_SOURCES[self.source]
+        if self.kind not in allowed:
+            f.fail("kind", f"{self.kind!r} cannot be injected into the {self.source}", list(allowed))
+        f.range("at_s", self.at_s, 0.0, 86400.0)
+        if self.kind == "stall":
+            f.range("duration_s", self.duration_s, 1e-3, 86400.0)
+        if self.kind == "drop":
+            f.range("rate", self.rate, 1e-6, 1.0)
+        if self.kind == "clock_offset" and self.offset_ms == 0.0:
+            f.fail("offset_ms", "a clock_offset fault needs a non-zero offset_ms")
+
+
 @dataclass(frozen=True)
 class SimConfig:
     scene: Literal["bottle_peg_in_hole", "cube_assembly"] = "bottle_peg_in_hole"
     physics_hz: float = 240.0
     cameras: dict[str, SimCameraConfig] = field(default_factory=dict)
+    faults: tuple[SimFault, ...] = ()
 
     def check(self, f: _Ctx) -> None:
         f.range("physics_hz", self.physics_hz, 60.0, 2000.0)

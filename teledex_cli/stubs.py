@@ -6,7 +6,6 @@ import typer
 
 _PENDING = {
     "calibrate": "operator calibration (static pose, ranges) is not implemented in this version",
-    "record": "synchronized recording is not implemented in this version",
     "validate": "episode validation is not implemented in this version",
 }
 

@@ -3,6 +3,10 @@
 For each preset block the backend rewrites the transport to a private python-can virtual
 channel (or an ephemeral UDP port) and starts the matching wire-level simulator, backed by
 one PyBullet world. The drivers themselves are the real ones, unchanged.
+
+Faults (the preset's ``sim.faults``; see ``teledex.hardware.sim.faults``) are injected on the
+far side of the drivers; their schedule restarts with ``restart_faults()``. Cameras
+(``build_cameras``) render the world in their own processes, fed by ``camera_snapshot``.
 """
 
 from __future__ import annotations
@@ -30,6 +34,13 @@ class SimBackend:
         self.token = uuid.uuid4().hex[:8]
         self.world: Any = None
         self._sims: list[Any] = []
+        from teledex.hardware.sim.faults import FaultClock, FaultInjector
+
+        self.faults = tuple(preset.sim.faults)
+        self.fault_clock = FaultClock()
+        self.injector = FaultInjector(self.faults, self.fault_clock)
+        self.glove_relay: Any = None
+        self.by_source: dict[str, Any] = {}
 
     # -- transport rewriting -----------------------------------------------------------------
     def channel(self, name: str) -> str:
@@ -74,12 +85,16 @@ class SimBackend:
         arm_sim = PiperSimulator(arm_cfg.bus.channel, interface="virtual", plant=self._plant("arm"))
         arm_sim.start()
         self._sims.append(arm_sim)
+        self.by_source["arm"] = arm_sim
+        self.injector.attach("arm", arm_sim)
         hand_sim = LinkerHandSimulator(
             hand_cfg.bus.channel, interface="virtual", model=hand_cfg.model, side=hand_cfg.side,
             plant=self._plant("hand"),
         )
         hand_sim.start()
         self._sims.append(hand_sim)
+        self.by_source["hand"] = hand_sim
+        self.injector.attach("hand", hand_sim)
 
     def start_operator_sims(self, leader_cfg: Any, leader: Any, glove_cfg: Any, glove: Any) -> None:
         """Start the operator replays (after the drivers bound their sockets)."""
@@ -91,18 +106,88 @@ class SimBackend:
             sim = PiperLeaderSimulator(leader_cfg.bus.channel, clip=load_clip(leader_cfg.sim_clip), interface="virtual")
             sim.start()
             self._sims.append(sim)
+            self.by_source["leader"] = sim
+            self.injector.attach("leader", sim)
         if glove_cfg is not None:
             from teledex.hardware.devices.glove_udexreal_sim import GloveSimulator
 
             clip_name = glove_cfg.sim_clip or f"glove_open_close_{glove_cfg.side}"
-            gsim = GloveSimulator("127.0.0.1", glove.port, clip=load_clip(clip_name), side=glove_cfg.side)
+            port = glove.port
+            if any(f.source == "glove" for f in self.faults):
+                from teledex.hardware.sim.faults import GloveRelay
+
+                self.glove_relay = GloveRelay(("127.0.0.1", glove.port), self.faults, self.fault_clock).start()
+                port = self.glove_relay.port
+            gsim = GloveSimulator("127.0.0.1", port, clip=load_clip(clip_name), side=glove_cfg.side)
             gsim.start()
             self._sims.append(gsim)
+            self.by_source["glove"] = gsim
 
     def simulators(self) -> list[Any]:
         return list(self._sims)
 
+    # -- faults and cameras ----------------------------------------------------------------
+    def restart_faults(self, t0_ns: int | None = None) -> None:
+        """Restart the fault schedule (its ``at_s`` times) at ``t0_ns`` (default now)."""
+        self.fault_clock.restart(t0_ns)
+
+    def fault_counters(self) -> dict[str, int]:
+        """What the injectors did so far (stalls started, datagrams dropped / shifted)."""
+        out = dict(self.injector.counters)
+        if self.glove_relay is not None:
+            out.update({f"glove_relay:{k}": v for k, v in self.glove_relay.counters.items()})
+        return out
+
+    def camera_snapshot(self) -> tuple[dict[str, float], dict[str, Any]]:
+        """Robot joints (rad | m, by joint name) and object poses now, for a simulated camera.
+
+        With the PyBullet world: everything, read under one lock hold. With kinematic plants:
+        the arm (``"gripper"`` = stroke, m) and the hand's actuated joints; objects stay put.
+        """
+        if self.world is not None:
+            from teledex.hardware.cameras.sim import world_snapshot
+
+            return world_snapshot(self.world)
+        joints: dict[str, float] = {}
+        arm = self.by_source.get("arm")
+        if arm is not None:
+            q = arm.q()
+            joints.update({f"joint{i + 1}": float(q[i]) for i in range(6)})
+            joints["gripper"] = float(q[6])
+        hand = self.by_source.get("hand")
+        if hand is not None:
+            q, _, _ = hand.plant.state()
+            joints.update({n: float(v) for n, v in zip(hand.spec.joint_names, q, strict=True)})
+        return joints, {}
+
+    def build_cameras(self) -> dict[str, Any]:
+        """The preset's ``sim.cameras`` as ``SimCamera`` devices fed from this backend (not connected)."""
+        from teledex.hardware.cameras.sim import SimCamera
+
+        hand = self.preset.hand
+        out: dict[str, Any] = {}
+        for i, (name, cfg) in enumerate(self.preset.sim.cameras.items()):
+            out[name] = SimCamera(
+                name=name,
+                view=cfg.view,
+                width=cfg.width,
+                height=cfg.height,
+                fps=cfg.fps,
+                snapshot=self.camera_snapshot,
+                scene=self.preset.sim.scene,
+                hand_model=f"linkerhand_{hand.model.lower()}_{hand.side}",
+                physics_hz=self.preset.sim.physics_hz,
+                faults=self.faults,
+                fault_clock=self.fault_clock,
+                seed=i,
+            )
+        return out
+
     def stop(self) -> None:
+        self.injector.stop()
+        if self.glove_relay is not None:
+            self.glove_relay.stop()
+            self.glove_relay = None
         while self._sims:
             sim = self._sims.pop()
             try:

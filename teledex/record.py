@@ -1,0 +1,947 @@
+"""Synchronized recording: control loop, samplers, frame assembly and the episode writer.
+
+``Recorder`` runs on a connected ``Rig`` (with cameras) and a control ``Strategy``:
+
+* **control thread** - a ``TeleopSession`` ticking at the preset's control rate (100 Hz) exactly
+  as ``teledex teleop`` does. After each tick it pushes the Applied commands (the ``action``
+  source, stamped with the send time) into a ring buffer. That push is all it does for
+  recording: it never waits on assembly, encoding or disk.
+* **sampler thread** - polls the drivers every ``sample_period_s`` (2 ms) and pushes every new
+  sample with its capture stamp into the ``TimeSyncManager`` rings: ``arm`` / ``hand``
+  (``JointState``), the operator devices (``Intent``; a glove that stamps its packets with its
+  own clock is mapped with the estimated clock offset), and every camera but the reference one.
+* **recorder thread** - takes each frame of the reference camera (the first one), waits until
+  every source that is still alive has a sample at or after the exposure time (at most
+  ``assembly_wait_ms`` past it), assembles the frame through ``TimeSyncManager`` with the
+  exposure time as reference (nearest sample per source; the ``interpolate`` sources linearly
+  interpolated) and hands it to ``EpisodeWriter.add_frame`` (which only copies into the
+  encoder's shared-memory ring). qpos / qvel = arm + hand measured, action = arm + hand Applied.
+* the caller's thread drives episodes: ``run_session`` (episode timer, reset with the robot
+  holding, key commands, save / discard, errors).
+
+Operator devices may pause: while one is silent the robot holds its last targets and the
+frames carry ``stale:`` / ``spread>`` reasons; silent for longer than ``operator_grace_s``
+counts as vanished (``DeviceTimeout``). A stale or vanished arm, hand or camera ends the run:
+the robot holds, the frames recorded so far are saved, and the error is raised to the caller.
+Nothing here prints; ``status()`` and the ``EpisodeResult`` records carry the figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from teledex.hardware.errors import DeviceIOError, DeviceTimeout, NotConnected, TeledexError
+from teledex.hardware.roles import Intent, JointState
+from teledex.presets.loader import LoadedPreset
+from teledex.presets.schema import to_plain
+from teledex.retarget.strategy import Strategy
+from teledex.storage.episode import CameraSpec, EpisodeWriter, episode_dir_name
+from teledex.storage.video import VideoSettings
+from teledex.sync.timesync import SampleBuffer, SyncBundle, TimeSyncManager
+from teledex.teleop import TeleopSession, TickResult
+
+__all__ = [
+    "EpisodeResult",
+    "LiveStatus",
+    "RecordOptions",
+    "Recorder",
+    "SessionResult",
+    "record_rate_hz",
+    "run_session",
+    "session_cameras",
+]
+
+Command = Literal["end", "discard", "quit"]
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """How to record. Times in s unless the name says otherwise.
+
+    ``freshness_s`` / ``tolerance_ms``: the sync checks. ``interpolate``: sources whose state is
+    linearly interpolated to the exposure time (both bracketing stamps then count in max_diff);
+    default none - the nearest sample gives the smallest stamp spread. ``ring_capacity``:
+    samples kept per source (2.5 s at 200 Hz). ``assembly_wait_ms``: how long past the exposure
+    a frame may wait for late sources. ``operator_grace_s``: how long an operator device may
+    be silent before it counts as vanished. ``camera_timeout_s``: same for the reference camera.
+    """
+
+    task: str = ""
+    episodes: int = 1
+    episode_time_s: float = 10.0
+    reset_time_s: float = 2.0
+    freshness_s: float = 1.0
+    tolerance_ms: float = 100.0
+    interpolate: tuple[str, ...] = ()
+    ring_capacity: int = 512
+    sample_period_s: float = 0.002
+    assembly_wait_ms: float = 60.0
+    operator_grace_s: float = 2.0
+    camera_timeout_s: float = 1.0
+    stable_timeout_s: float = 10.0
+    chunk_rows: int = 30
+    reset_scene: bool = True
+
+
+@dataclass
+class EpisodeResult:
+    """One recorded (or discarded) episode. ``status``: saved | discarded | failed.
+    ``ended_by``: time | end | discard | quit | error. Times in s, ``max_diff`` in ms."""
+
+    index: int
+    name: str
+    status: str
+    ended_by: str
+    path: str | None = None
+    frames: int = 0
+    duration_s: float = 0.0
+    valid: int = 0
+    inconsistent: int = 0
+    stale: dict[str, int] = field(default_factory=dict)
+    missing: dict[str, int] = field(default_factory=dict)
+    first_invalid_frame: int | None = None
+    first_invalid_reasons: str = ""
+    max_diff_ms_mean: float | None = None
+    max_diff_ms_p50: float | None = None
+    max_diff_ms_p99: float | None = None
+    max_diff_ms_max: float | None = None
+    dropped_frames: int = 0
+    camera_gaps: int = 0
+    cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
+    source_rates_hz: dict[str, float] = field(default_factory=dict)
+    control: dict[str, float] = field(default_factory=dict)
+    encode_lag_ms: dict[str, dict[str, float]] = field(default_factory=dict)
+    bytes_written: int = 0
+    save_s: float = 0.0
+    error: str | None = None
+
+    @property
+    def success_rate(self) -> float:
+        return self.valid / self.frames if self.frames else 1.0
+
+
+@dataclass
+class LiveStatus:
+    """A snapshot for the live view. ``state``: teleop | recording | saving | reset | done."""
+
+    state: str
+    episode: int
+    episode_no: int
+    episodes: int
+    t_episode_s: float
+    episode_time_s: float
+    rates_hz: dict[str, float]
+    control_hz: float
+    control_jitter_p99_us: float
+    frames: int
+    valid: int
+    max_diff_ms_last: float | None
+    max_diff_ms_mean: float | None
+    max_diff_ms_p99: float | None
+    dropped_frames: int
+    camera_gaps: int
+    bytes_written: int
+    camera_fps: dict[str, float]
+    operators_silent: list[str]
+    last_reasons: str
+
+
+@dataclass
+class SessionResult:
+    session_dir: str
+    episodes: list[EpisodeResult]
+    error: TeledexError | None = None
+
+
+# -- helpers -----------------------------------------------------------------------------
+
+
+def record_rate_hz(preset: Any, sim: bool) -> float:
+    """Rows per second: the preset's record rate, at most the reference camera's fps."""
+    cams = preset.sim.cameras if sim else preset.cameras
+    rate = float(preset.record.rate_hz)
+    if cams:
+        rate = min(rate, float(next(iter(cams.values())).fps))
+    return rate
+
+
+def session_cameras(preset: Any, sim: bool) -> dict[str, dict[str, float]]:
+    """The camera settings a session is recorded with (what ``--resume`` must match)."""
+    cams = preset.sim.cameras if sim else preset.cameras
+    rate = record_rate_hz(preset, sim)
+    return {n: {"width": int(c.width), "height": int(c.height), "fps": rate} for n, c in cams.items()}
+
+
+class _OperatorGuard:
+    """An operator device that may pause: ``read()`` gives None while it is silent (the strategy
+    then holds the robot's last targets) and raises once it was silent for ``grace_s``.
+    ``paused`` (reset between episodes) gives None without reading."""
+
+    def __init__(self, dev: Any, grace_s: float) -> None:
+        self.dev = dev
+        self.name = dev.name
+        self.grace_s = float(grace_s)
+        self.paused = False
+        self.silent_since: float | None = None
+        self.silent_events = 0
+
+    def read(self) -> Intent | None:
+        if self.paused:
+            return None
+        try:
+            it: Intent | None = self.dev.read()
+        except DeviceTimeout as e:
+            now = time.monotonic()
+            if self.silent_since is None:
+                self.silent_since = now
+                self.silent_events += 1
+            elif now - self.silent_since > self.grace_s:
+                raise DeviceTimeout(f"{e}; silent for longer than the {self.grace_s:g} s grace") from e
+            return None
+        self.silent_since = None
+        return it
+
+    def __getattr__(self, key: str) -> Any:
+        return getattr(self.dev, key)
+
+
+class _RigView:
+    """What ``TeleopSession`` sees: the robot, the guarded operators, and the rig's hold."""
+
+    def __init__(self, rig: Any, operators: dict[str, _OperatorGuard]) -> None:
+        self._rig = rig
+        self.robot = rig.robot
+        self.operators = operators
+
+    def hold(self) -> None:
+        self._rig.hold()
+
+
+class _TimerCamera:
+    """Reference clock for a rig without cameras: a 'frame' every 1/rate s, stamped now."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_ns = int(round(1e9 / rate_hz))
+        self._next = time.monotonic_ns()
+        self.seq = -1
+
+    def wait_frame(self, after_seq: int | None, timeout_s: float) -> Any:
+        delay = (self._next - time.monotonic_ns()) / 1e9
+        if delay > timeout_s:
+            time.sleep(timeout_s)
+            return None
+        if delay > 0:
+            time.sleep(delay)
+        t = self._next
+        self._next += self.period_ns
+        if self._next < time.monotonic_ns():
+            self._next = time.monotonic_ns() + self.period_ns
+        self.seq += 1
+        return _Tick(t_capture_ns=t, seq=self.seq)
+
+
+@dataclass(frozen=True)
+class _Tick:
+    t_capture_ns: int
+    seq: int
+    rgb: Any = None
+
+
+def _stats_ms(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"mean": None, "p50": None, "p99": None, "max": None}
+    a = np.asarray(values, dtype=np.float64)
+    return {
+        "mean": float(a.mean()),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+class _EpisodeStats:
+    """Per-episode figures gathered by the recorder thread."""
+
+    def __init__(self, sources: tuple[str, ...]) -> None:
+        self.frames = 0
+        self.valid = 0
+        self.inconsistent = 0
+        self.stale = {s: 0 for s in sources}
+        self.missing = {s: 0 for s in sources}
+        self.max_diff_valid: list[float] = []
+        self.max_diff_all: list[float] = []
+        self.first_invalid: int | None = None
+        self.first_reasons = ""
+        self.last_reasons = ""
+        self.gaps = 0
+        self.dropped = 0
+        self.t0_ns = time.monotonic_ns()
+
+    def add(self, row: int, b: SyncBundle) -> None:
+        self.frames += 1
+        self.max_diff_all.append(b.max_diff_ms)
+        if b.is_valid:
+            self.valid += 1
+            self.max_diff_valid.append(b.max_diff_ms)
+            self.last_reasons = ""
+            return
+        self.last_reasons = b.reasons_str
+        if self.first_invalid is None:
+            self.first_invalid = row
+            self.first_reasons = b.reasons_str
+        for r in b.reasons:
+            kind, _, src = r.partition(":")
+            if kind == "stale" and src in self.stale:
+                self.stale[src] += 1
+            elif kind == "missing" and src in self.missing:
+                self.missing[src] += 1
+            elif kind.startswith("spread>"):
+                self.inconsistent += 1
+
+
+# -- the recorder --------------------------------------------------------------------------
+
+
+class Recorder:
+    """Control loop + samplers + frame assembly + episode writing on a connected rig.
+
+    ``rig``: a connected ``teledex.hardware.rig.Rig`` (``robot``, ``operators``, ``cameras``,
+    ``hold()``, ``backend`` under ``--sim``). ``loaded``: the preset as recorded (resolved into
+    ``metadata.json``). Call ``start()``, then ``begin_episode`` / ``end_episode`` (or let
+    ``run_session`` do it), then ``stop()``.
+    """
+
+    def __init__(
+        self,
+        rig: Any,
+        strategy: Strategy,
+        loaded: LoadedPreset,
+        options: RecordOptions,
+        sim: bool = False,
+        physics: str = "pybullet",
+    ) -> None:
+        self.rig = rig
+        self.loaded = loaded
+        self.preset = loaded.preset
+        self.options = options
+        self.sim = sim
+        self.physics = physics
+        self.guards = {g: _OperatorGuard(d, options.operator_grace_s) for g, d in rig.operators.items()}
+        self.session = TeleopSession(_RigView(rig, self.guards), strategy, self.preset.control.rate_hz)
+        self.groups = tuple(rig.robot)  # ("arm", "hand")
+        self.joint_names = tuple(f"{g}.{n}" for g in self.groups for n in rig.robot[g].features.names)
+        self.cameras: dict[str, Any] = dict(rig.cameras)
+        self.cam_sources = {n: f"cam_{n}" for n in self.cameras}
+        self.ref_camera = next(iter(self.cameras), None)
+        self.rate_hz = record_rate_hz(self.preset, sim) if self.cameras else float(self.preset.record.rate_hz)
+        op_sources = {g: d.name for g, d in rig.operators.items()}
+        self.sources: tuple[str, ...] = (
+            *self.cam_sources.values(),
+            *self.groups,
+            *op_sources.values(),
+            "action",
+        )
+        self.op_sources = op_sources
+        self.sync = TimeSyncManager(
+            self.sources,
+            freshness_s=options.freshness_s,
+            tolerance_ms=options.tolerance_ms,
+            interpolate=[s for s in options.interpolate if s in self.sources],
+            capacity=options.ring_capacity,
+        )
+        for n, src in self.cam_sources.items():  # images are big: keep only a short history
+            fps = float(getattr(self.cameras[n], "fps", 30.0))
+            self.sync.buffers[src] = SampleBuffer(max(4, int(fps)), src)
+        self.video = VideoSettings(codec=self.preset.record.codec, crf=self.preset.record.crf)
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._rec_lock = threading.Lock()
+        self._writer: EpisodeWriter | None = None
+        self._ep: _EpisodeStats | None = None
+        self._ep_index = -1
+        self._ep_cam0: dict[str, dict[str, int]] = {}
+        self._ep_src0: dict[str, int] = {}
+        self._ep_tick0 = 0
+        self.fatal: BaseException | None = None
+        self._fatal_lock = threading.Lock()
+        self._last: dict[str, Any] = {}
+        self._tick_ns = np.zeros(1 << 20, dtype=np.int64)
+        self._ticks = 0
+        self._rate_hist: deque[tuple[float, dict[str, int]]] = deque(maxlen=64)
+        self.state = "teleop"
+        self.sampler_counts: dict[str, int] = {"errors": 0}
+        self.stable_info: dict[str, Any] = {}
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the control, sampler and recorder threads; wait until every source delivers."""
+        self._stop.clear()
+        self._threads = [
+            threading.Thread(target=self._control_main, name="teledex-record-control", daemon=True),
+            threading.Thread(target=self._sampler_main, name="teledex-record-sampler", daemon=True),
+            threading.Thread(target=self._recorder_main, name="teledex-record-frames", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+        try:
+            self.stable_info = self.sync.wait_stable(self.options.stable_timeout_s)
+        except DeviceTimeout:
+            self._raise_fatal()
+            raise
+
+    def stop(self) -> None:
+        """Stop the threads (the control loop holds the robot on its way out)."""
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self._threads = []
+        self.state = "done"
+
+    def _set_fatal(self, exc: BaseException) -> None:
+        with self._fatal_lock:
+            if self.fatal is None:
+                self.fatal = exc
+
+    def _raise_fatal(self) -> None:
+        if self.fatal is not None:
+            raise self.fatal
+
+    # -- control thread ------------------------------------------------------------------------
+    def _on_tick(self, res: TickResult) -> None:
+        q = np.concatenate([res.applied[g].q for g in self.groups])
+        t = min(res.applied[g].t_sent_ns for g in self.groups)
+        self.sync.push("action", t, q)
+        i = self._ticks
+        if i < self._tick_ns.size:
+            self._tick_ns[i] = res.t_ns
+        self._ticks = i + 1
+
+    def _control_main(self) -> None:
+        try:
+            self.session.run(None, self._stop, self._on_tick)
+        except BaseException as e:  # the robot is held by run(); report to the session loop
+            self._set_fatal(e)
+
+    def set_hold(self, hold: bool) -> None:
+        """True: the robot holds its last targets (operators are not followed); False: teleop."""
+        for g in self.guards.values():
+            g.paused = hold
+
+    # -- sampler thread ------------------------------------------------------------------------
+    def _sample_joint(self, src: str, dev: Any) -> None:
+        st: JointState = dev.read()
+        if self._last.get(src) != st.t_capture_ns:
+            self._last[src] = st.t_capture_ns
+            self.sync.push(src, st.t_capture_ns, st)
+
+    def _sample_operator(self, src: str, dev: Any) -> None:
+        it = dev.read()
+        if it is None:
+            return
+        key = (it.seq, it.t_capture_ns)
+        if self._last.get(src) == key:
+            return
+        self._last[src] = key
+        pkt = getattr(dev, "last_packet", None)
+        ts_ms = getattr(pkt, "timestamp_ms", None)
+        if ts_ms is not None and getattr(pkt, "seq", None) == it.seq:
+            self.sync.push_device(src, int(round(float(ts_ms) * 1e6)), it.t_capture_ns, it)
+        else:
+            self.sync.push(src, it.t_capture_ns, it)
+
+    def _sample_camera(self, src: str, cam: Any) -> None:
+        f = cam.read_latest()
+        if f is not None and self._last.get(src) != f.seq:
+            self._last[src] = f.seq
+            self.sync.push(src, f.t_capture_ns, f)
+
+    def _sampler_main(self) -> None:
+        robot = [(g, d) for g, d in self.rig.robot.items()]
+        ops = [(self.op_sources[g], d) for g, d in self.rig.operators.items()]
+        cams = [(self.cam_sources[n], c) for n, c in self.cameras.items() if n != self.ref_camera]
+        period = self.options.sample_period_s
+        while not self._stop.is_set():
+            for src, dev in robot:
+                try:
+                    self._sample_joint(src, dev)
+                except (DeviceTimeout, DeviceIOError, NotConnected):
+                    pass  # the control loop reports robot errors
+                except Exception:
+                    self.sampler_counts["errors"] += 1
+            for src, dev in ops:
+                try:
+                    self._sample_operator(src, dev)
+                except (DeviceTimeout, DeviceIOError, NotConnected):
+                    pass  # a silent operator shows as stale frames
+                except Exception:
+                    self.sampler_counts["errors"] += 1
+            for src, cam in cams:
+                try:
+                    self._sample_camera(src, cam)
+                except (DeviceTimeout, DeviceIOError, NotConnected):
+                    pass
+                except Exception:
+                    self.sampler_counts["errors"] += 1
+            time.sleep(period)
+
+    # -- recorder thread -----------------------------------------------------------------------
+    def _wait_sources(self, t_ref: int) -> None:
+        """Until every live source has a sample at/after ``t_ref`` (bounded by assembly_wait_ms)."""
+        deadline = t_ref + int(self.options.assembly_wait_ms * 1e6)
+        lag_ns = 50_000_000  # a source whose newest sample is older than this is not waited for
+        while not self._stop.is_set():
+            now = time.monotonic_ns()
+            if now >= deadline:
+                return
+            waiting = False
+            for s in self.sources:
+                last = self.sync.buffers[s].latest()
+                if last is None:
+                    continue
+                if last[0] < t_ref and now - last[0] < lag_ns:
+                    waiting = True
+                    break
+            if not waiting:
+                return
+            time.sleep(0.0005)
+
+    def _row(self, values: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        qs, dqs = [], []
+        for g in self.groups:
+            st = values.get(g)
+            dof = self.rig.robot[g].features.dof
+            if isinstance(st, JointState):
+                qs.append(np.asarray(st.q, dtype=np.float64))
+                dqs.append(np.asarray(st.dq, dtype=np.float64))
+            else:  # no sample at all yet: the bundle says "missing:<g>"
+                qs.append(np.zeros(dof))
+                dqs.append(np.zeros(dof))
+        a = values.get("action")
+        action = np.asarray(a, dtype=np.float64) if a is not None else np.concatenate(qs)
+        return np.concatenate(qs), np.concatenate(dqs), action
+
+    def _record_frame(self, frame: Any, ref_src: str | None) -> None:
+        t_ref = int(frame.t_capture_ns)
+        self._wait_sources(t_ref)
+        values, bundle = self.sync.assemble(t_ref)
+        qpos, qvel, action = self._row(values)
+        images = {}
+        for n, src in self.cam_sources.items():
+            f = frame if src == ref_src else values.get(src)
+            if f is None or getattr(f, "rgb", None) is None:
+                cam = self.cameras[n]
+                images[n] = np.zeros((cam.height, cam.width, 3), np.uint8)
+            else:
+                images[n] = f.rgb
+        w, ep = self._writer, self._ep
+        assert w is not None and ep is not None
+        row = w.n_frames
+        if w.add_frame(t_ref, qpos, qvel, action, bundle=bundle, images=images):
+            ep.add(row, bundle)
+        else:
+            ep.dropped += 1
+
+    def _recorder_main(self) -> None:
+        ref = self.ref_camera
+        cam: Any = self.cameras[ref] if ref is not None else _TimerCamera(self.rate_hz)
+        ref_src = self.cam_sources.get(ref) if ref is not None else None
+        last_seq: int | None = None
+        last_frame_wall = time.monotonic()
+        min_dt_ns = int(1e9 / self.rate_hz) - int(0.5e9 / float(getattr(cam, "fps", self.rate_hz) or self.rate_hz))
+        last_rec_ns: int | None = None
+        while not self._stop.is_set():
+            try:
+                if hasattr(cam, "wait_frame"):
+                    frame = cam.wait_frame(last_seq, 0.1)
+                else:
+                    frame = cam.read_latest()
+                    if frame is not None and frame.seq == last_seq:
+                        frame = None
+                        time.sleep(0.002)
+            except (DeviceTimeout, DeviceIOError, NotConnected) as e:
+                self._set_fatal(e)
+                return
+            now = time.monotonic()
+            if frame is None:
+                if ref is not None and now - last_frame_wall > self.options.camera_timeout_s and self.fatal is None:
+                    self._set_fatal(
+                        DeviceTimeout(
+                            f"camera {ref}: no frame for {now - last_frame_wall:.2f} s "
+                            f"(timeout {self.options.camera_timeout_s:g} s)"
+                        )
+                    )
+                continue
+            last_frame_wall = now
+            gap = 0 if last_seq is None else max(0, int(frame.seq) - int(last_seq) - 1)
+            last_seq = int(frame.seq)
+            if ref_src is not None:
+                self.sync.push(ref_src, frame.t_capture_ns, frame)
+            with self._rec_lock:
+                if self._writer is None or self._ep is None:
+                    continue
+                self._ep.gaps += gap
+                if last_rec_ns is not None and frame.t_capture_ns - last_rec_ns < min_dt_ns:
+                    continue  # record rate below the camera rate: decimate
+                try:
+                    self._record_frame(frame, ref_src)
+                    last_rec_ns = frame.t_capture_ns
+                except TeledexError as e:
+                    self._set_fatal(e)
+                    return
+                except Exception as e:
+                    self._set_fatal(TeledexError(f"recording frame failed: {type(e).__name__}: {e}"))
+                    return
+
+    # -- episodes --------------------------------------------------------------------------------
+    def metadata(self) -> dict[str, Any]:
+        """The caller's part of metadata.json (EpisodeWriter adds ids, counts, codec, versions)."""
+        p = self.preset
+        robot = self.rig.robot
+        cams = self.rig.camera_cfgs if hasattr(self.rig, "camera_cfgs") else {}
+        hw: dict[str, Any] = {
+            "arm": {"type": p.arm.type, "dof": robot["arm"].features.dof, "joint_names": list(robot["arm"].features.names)},
+            "hand": {
+                "type": p.hand.type,
+                "model": getattr(p.hand, "model", None),
+                "side": getattr(p.hand, "side", None),
+                "dof": robot["hand"].features.dof,
+                "joint_names": list(robot["hand"].features.names),
+            },
+            "operators": {g: {"type": getattr(c, "type", None)} for g, c in (("arm", p.operator.arm), ("hand", p.operator.hand)) if c is not None},
+            "cameras": {n: {"type": c.type, **({"view": c.view} if hasattr(c, "view") else {})} for n, c in cams.items()},
+            "simulated": self.sim,
+        }
+        if self.sim:
+            hw["sim"] = {"physics": self.physics, "scene": p.sim.scene, "faults": [to_plain(f) for f in p.sim.faults]}
+        return {
+            "task": self.options.task,
+            "preset": self.loaded.resolved(),
+            "preset_source": self.loaded.source,
+            "preset_overrides": list(self.loaded.overrides),
+            "hardware": hw,
+            "total_dof": len(self.joint_names),
+            "camera_config": {n: to_plain(c) for n, c in cams.items()},
+            "control_hz": float(p.control.rate_hz),
+            "record_hz": self.rate_hz,
+            "control_mode": p.control.mode,
+            "sync": {
+                **self.sync.settings(),
+                "reference": self.cam_sources.get(self.ref_camera, "timer") if self.ref_camera else "timer",
+                "assembly": "nearest sample to the reference camera's exposure time"
+                + (f"; interpolated: {', '.join(sorted(self.sync.interpolate))}" if self.sync.interpolate else ""),
+            },
+            "action": {"kind": "applied command (clamped, as sent)", "joint_names": list(self.joint_names)},
+            "calibration": None,
+        }
+
+    def camera_specs(self) -> list[CameraSpec]:
+        specs = []
+        for n, cam in self.cameras.items():
+            info = dict(cam.camera_info())
+            info["fps"] = self.rate_hz
+            specs.append(CameraSpec.coerce(info, name=n))
+        return specs
+
+    def make_writer(self, session_dir: Path, session_id: str, index: int) -> EpisodeWriter:
+        """A writer for episode ``index`` (spawns the encoder processes: ~1 s; do it early)."""
+        return EpisodeWriter(
+            session_dir,
+            session_id,
+            index,
+            self.sources,
+            self.joint_names,
+            self.camera_specs(),
+            self.metadata(),
+            chunk_rows=self.options.chunk_rows,
+            video_settings=self.video,
+        )
+
+    def _camera_counters(self) -> dict[str, dict[str, int]]:
+        return {n: dict(c.stats()) for n, c in self.cameras.items()}
+
+    def begin_episode(self, writer: EpisodeWriter) -> None:
+        """Start recording into ``writer`` now (the fault schedule restarts, teleop resumes)."""
+        backend = getattr(self.rig, "backend", None)
+        if backend is not None:
+            backend.restart_faults()
+        self.set_hold(False)
+        with self._rec_lock:
+            self._ep_cam0 = self._camera_counters()
+            self._ep_src0 = {s: b.total for s, b in self.sync.buffers.items()}
+            self._ep_tick0 = self._ticks
+            self._ep = _EpisodeStats(self.sources)
+            self._ep_index = writer.episode_index
+            self._writer = writer
+        self.state = "recording"
+
+    def _episode_figures(self, ep: _EpisodeStats, t_end_ns: int) -> dict[str, Any]:
+        dur = max(1e-9, (t_end_ns - ep.t0_ns) / 1e9)
+        rates = {s: (b.total - self._ep_src0.get(s, 0)) / dur for s, b in self.sync.buffers.items()}
+        cams: dict[str, dict[str, Any]] = {}
+        now = self._camera_counters()
+        for n, c in self.cameras.items():
+            d = {k: v - self._ep_cam0.get(n, {}).get(k, 0) for k, v in now[n].items()}
+            d["fps_measured"] = d.get("frames", 0) / dur
+            lat = getattr(c, "latency_ms", lambda: {})()
+            d.update({k: v for k, v in lat.items() if k.startswith(("latency", "render"))})
+            cams[n] = d
+        ticks = self._tick_ns[self._ep_tick0 : min(self._ticks, self._tick_ns.size)]
+        control: dict[str, float] = {"target_hz": float(self.session.loop.rate_hz)}
+        if ticks.size > 2:
+            per = np.diff(ticks).astype(np.float64)
+            jit = np.abs(per - self.session.loop.period_ns)
+            control.update(
+                {
+                    "achieved_hz": 1e9 * (ticks.size - 1) / float(ticks[-1] - ticks[0]),
+                    "jitter_us_median": float(np.median(jit)) / 1e3,
+                    "jitter_us_p99": float(np.percentile(jit, 99)) / 1e3,
+                    "overruns": float(np.count_nonzero(per > 2 * self.session.loop.period_ns)),
+                }
+            )
+        return {"rates": rates, "cameras": cams, "control": control}
+
+    def end_episode(self, discard: bool = False, ended_by: str = "time") -> EpisodeResult:
+        """Stop recording; save (or discard) the episode. The robot holds (reset) from here on."""
+        t_end = time.monotonic_ns()
+        with self._rec_lock:
+            w, ep = self._writer, self._ep
+            self._writer = None
+            self._ep = None
+        self.set_hold(True)
+        if w is None or ep is None:
+            raise TeledexError("end_episode() without begin_episode()")
+        figs = self._episode_figures(ep, t_end)
+        md = _stats_ms(ep.max_diff_valid)
+        res = EpisodeResult(
+            index=w.episode_index,
+            name=w.name,
+            status="discarded" if discard else "saved",
+            ended_by=ended_by,
+            frames=w.n_frames,
+            duration_s=(t_end - ep.t0_ns) / 1e9,
+            valid=ep.valid,
+            inconsistent=ep.inconsistent,
+            stale={k: v for k, v in ep.stale.items() if v},
+            missing={k: v for k, v in ep.missing.items() if v},
+            first_invalid_frame=ep.first_invalid,
+            first_invalid_reasons=ep.first_reasons,
+            max_diff_ms_mean=md["mean"],
+            max_diff_ms_p50=md["p50"],
+            max_diff_ms_p99=md["p99"],
+            max_diff_ms_max=md["max"],
+            dropped_frames=w.dropped_frames,
+            camera_gaps=ep.gaps,
+            cameras=figs["cameras"],
+            source_rates_hz=figs["rates"],
+            control=figs["control"],
+        )
+        if discard:
+            self.state = "reset"
+            w.discard()
+            return res
+        self.state = "saving"
+        backend = getattr(self.rig, "backend", None)
+        w.user_metadata["recording"] = {
+            "ended_by": ended_by,
+            "sync_counters": {
+                "frames": ep.frames,
+                "valid": ep.valid,
+                "inconsistent": ep.inconsistent,
+                "stale": dict(ep.stale),
+                "missing": dict(ep.missing),
+                "max_diff_ms_all": _stats_ms(ep.max_diff_all),
+            },
+            "source_rates_hz": figs["rates"],
+            "cameras": figs["cameras"],
+            "camera_gaps": ep.gaps,
+            "control": figs["control"],
+            "clock_offsets_ns": {s: e.offset_ns for s, e in self.sync.offsets.items()},
+            "operator_silences": {g.name: g.silent_events for g in self.guards.values()},
+            "fault_counters": backend.fault_counters() if backend is not None else {},
+        }
+        try:
+            res.bytes_written = int(w.status()["bytes_written"])
+            path = w.close()
+            res.path = str(path)
+            res.bytes_written = sum(p.stat().st_size for p in path.iterdir() if p.is_file())
+            res.encode_lag_ms = {
+                c: {"mean": s.encode_lag_ms_mean, "p99": s.encode_lag_ms_p99, "max": s.encode_lag_ms_max}
+                for c, s in w.encoder_stats.items()
+            }
+        except TeledexError as e:
+            res.status = "failed"
+            res.error = str(e)
+            res.path = str(w.abandon())
+        res.save_s = (time.monotonic_ns() - t_end) / 1e9
+        self.state = "reset"
+        return res
+
+    # -- live figures ----------------------------------------------------------------------------
+    def status(self, episodes: int = 0, episode_no: int = 0) -> LiveStatus:
+        now = time.monotonic()
+        totals = {s: b.total for s, b in self.sync.buffers.items()}
+        self._rate_hist.append((now, totals))
+        t_old, old = self._rate_hist[0]
+        for t, tot in self._rate_hist:
+            if now - t <= 1.5:
+                t_old, old = t, tot
+                break
+        dt = now - t_old
+        rates = {s: ((totals[s] - old.get(s, 0)) / dt if dt > 0.2 else 0.0) for s in totals}
+        with self._rec_lock:
+            ep, w = self._ep, self._writer
+            frames = ep.frames if ep else 0
+            valid = ep.valid if ep else 0
+            md_all = list(ep.max_diff_all[-1:]) if ep else []
+            md_valid = list(ep.max_diff_valid) if ep else []
+            dropped = w.dropped_frames if w else 0
+            gaps = ep.gaps if ep else 0
+            t_ep = (time.monotonic_ns() - ep.t0_ns) / 1e9 if ep else 0.0
+            reasons = ep.last_reasons if ep else ""
+        written = 0
+        if w is not None:
+            try:
+                written = int(w.status()["bytes_written"])
+            except Exception:
+                written = 0
+        lp = self.session.loop.stats()
+        s = _stats_ms(md_valid[-300:])
+        return LiveStatus(
+            state=self.state,
+            episode=self._ep_index,
+            episode_no=episode_no,
+            episodes=episodes,
+            t_episode_s=t_ep,
+            episode_time_s=self.options.episode_time_s,
+            rates_hz=rates,
+            control_hz=lp.achieved_hz,
+            control_jitter_p99_us=lp.period_jitter_p99_us,
+            frames=frames,
+            valid=valid,
+            max_diff_ms_last=md_all[-1] if md_all else None,
+            max_diff_ms_mean=s["mean"],
+            max_diff_ms_p99=s["p99"],
+            dropped_frames=dropped,
+            camera_gaps=gaps,
+            bytes_written=written,
+            camera_fps={n: getattr(c, "measured_fps", lambda: 0.0)() for n, c in self.cameras.items()},
+            operators_silent=[g.name for g in self.guards.values() if g.silent_since is not None],
+            last_reasons=reasons,
+        )
+
+
+# -- the episode loop ------------------------------------------------------------------------
+
+
+def run_session(
+    recorder: Recorder,
+    session_dir: Path,
+    first_index: int,
+    commands: queue.Queue[Command] | None = None,
+    on_event: Callable[[str, Any], None] | None = None,
+    poll_s: float = 0.05,
+) -> SessionResult:
+    """Record ``options.episodes`` episodes into ``session_dir`` from index ``first_index``.
+
+    ``commands``: "end" (end the episode early / skip the rest of a reset), "discard" (throw the
+    episode away and record it again), "quit" (stop after saving the current episode).
+    ``on_event(kind, payload)``: "episode_start" (index), "episode" (EpisodeResult), "reset"
+    (seconds), "tick" (None, every ``poll_s``). A fatal device error ends the run after saving
+    what was recorded; it is returned in ``SessionResult.error`` (the caller raises it).
+    """
+    opts = recorder.options
+    emit = on_event or (lambda kind, payload: None)
+    cmds: queue.Queue[Command] = commands if commands is not None else queue.Queue()
+    session_id = session_dir.name
+    results: list[EpisodeResult] = []
+    index = first_index
+    done = 0
+    writer: EpisodeWriter | None = None
+    error: TeledexError | None = None
+
+    def next_cmd() -> Command | None:
+        try:
+            return cmds.get_nowait()
+        except queue.Empty:
+            return None
+
+    def check_fatal() -> None:
+        if recorder.fatal is not None:
+            raise recorder.fatal
+
+    try:
+        while done < opts.episodes:
+            check_fatal()
+            if writer is None:
+                writer = recorder.make_writer(session_dir, session_id, index)
+            recorder.begin_episode(writer)
+            emit("episode_start", index)
+            t_end = time.monotonic() + opts.episode_time_s
+            ended_by = "time"
+            while time.monotonic() < t_end:
+                if recorder.fatal is not None:
+                    ended_by = "error"
+                    break
+                c = next_cmd()
+                if c is not None:
+                    ended_by = c
+                    break
+                emit("tick", None)
+                time.sleep(poll_s)
+            writer = None
+            res = recorder.end_episode(discard=ended_by == "discard", ended_by=ended_by)
+            results.append(res)
+            emit("episode", res)
+            if ended_by == "error":
+                check_fatal()
+            if res.status == "failed":
+                raise TeledexError(f"{res.name}: saving failed: {res.error}")
+            if ended_by != "discard":
+                done += 1
+                index += 1
+            if ended_by == "quit" or done >= opts.episodes:
+                break
+            # reset: the robot holds; the scene is put back; the next writer is prepared
+            t_reset_end = time.monotonic() + opts.reset_time_s
+            emit("reset", opts.reset_time_s)
+            backend = getattr(recorder.rig, "backend", None)
+            if opts.reset_scene and backend is not None and getattr(backend, "world", None) is not None:
+                backend.world.reset_scene()
+            writer = recorder.make_writer(session_dir, session_id, index)
+            quit_now = False
+            while time.monotonic() < t_reset_end:
+                check_fatal()
+                c = next_cmd()
+                if c == "end":
+                    break
+                if c == "quit":
+                    quit_now = True
+                    break
+                emit("tick", None)
+                time.sleep(poll_s)
+            if quit_now:
+                break
+    except TeledexError as e:
+        error = e
+    finally:
+        if writer is not None:
+            writer.discard()  # prepared for an episode that never started
+    return SessionResult(session_dir=str(session_dir), episodes=results, error=error)
+
+
+def episode_name(index: int) -> str:
+    return episode_dir_name(index)
+
+
+def result_dict(res: EpisodeResult) -> dict[str, Any]:
+    return dataclasses.asdict(res)
