@@ -13,6 +13,21 @@ joint space between waypoints solved by inverse kinematics on our Piper model fo
     0-1 s home | 1-4 over the bottle, gripper opens | 4-6 descend | 6-7 close | 7-9 lift |
     9-12 over the base | 12-14 place | 14-15 open | 15-17 retreat up | 17-20 home | 20-24 hold
 
+``piper_reach_grasp_hand`` - the same task, channels, rate and length for the Piper with the
+LinkerHand O6 mounted on the flange (``piper_linkerhand_o6_right``; fingers along the flange z,
+palm facing flange +x). A top grasp: the open palm comes down over the bottle, facing down and
+back, the fingers pointing forward and ``HAND_PITCH_RAD`` below the horizontal (the Piper cannot
+hold its flange level this close to its base and this low), the thumb on the left. Key poses are
+solved by IK of the hand ``base`` (palm) frame on the combined model so that the bottle's top
+centre sits at ``HAND_BOTTLE_TOP_IN_PALM_M`` in the palm frame - under the finger roots, between
+the middle finger and the closing thumb, clear of the palm - which keeps every fingertip of the
+open hand above the table. The ``gripper`` channel holds ``GRIPPER_CLOSED_M`` (no gripper is
+mounted; same value as the gripper clip's home, so switching clips makes no jump):
+
+    0-1 s home | 1-4 palm 8 cm over the bottle | 4-6 descend | 6-7 hold (the glove closes the
+    hand) | 7-9 lift | 9-12 over the base | 12-14 lower the bottle into the hole | 14-15 hold
+    (the glove opens the hand) | 15-17 up | 17-20 home | 20-24 hold
+
 ``glove_open_close_right`` / ``glove_open_close_left`` - 24 s at 120 Hz, 24 channels
 ``r0``..``r23`` / ``l0``..``l23`` in deg, timed to the arm clip: relaxed, opens during the reach
 (1-4 s), closes around the bottle (6-7 s), holds, opens at the release (14-15 s), relaxes, a
@@ -33,10 +48,15 @@ from typing import Any
 
 import numpy as np
 
-from teledex.hardware.sim.world import scene_objects
+from teledex.hardware.sim.world import OBJECT_HEIGHT_M, TABLE_TOP_Z_M, scene_objects
 
 CLIPS_DIR = Path(__file__).resolve().parent / "clips"
-CLIP_NAMES: tuple[str, ...] = ("piper_reach_grasp", "glove_open_close_right", "glove_open_close_left")
+CLIP_NAMES: tuple[str, ...] = (
+    "piper_reach_grasp",
+    "piper_reach_grasp_hand",
+    "glove_open_close_right",
+    "glove_open_close_left",
+)
 
 DURATION_S = 24.0
 ARM_RATE_HZ = 200.0
@@ -52,6 +72,23 @@ TOOL_TILT_RAD = 0.35
 APPROACH_Z_M = 0.12  # tcp height over the objects
 GRASP_Z_M = 0.03  # tcp height at the grasp (bottle centre)
 PLACE_Z_M = 0.035
+
+#: The hand clip: model, IK frame (the O6 palm frame: origin at the wrist on the flange, fingers
+#: +z, palm normal +x, thumb +y for the right hand).
+HAND_ROBOT_MODEL = "piper_linkerhand_o6_right"
+HAND_IK_FRAME = "base"
+HAND_PITCH_RAD = 0.45  # fingers below the horizontal (about 26 deg)
+#: Bottle top centre in the palm frame at the grasp and the place (m): 12 mm off the palm face
+#: (x = 0.014) along its normal, under the middle finger (y), just short of the finger roots
+#: (MCP joints at z = 0.093..0.103) so the fingers close around the far side of the bottle and
+#: the thumb (root at z = 0.033) on the near side.
+HAND_BOTTLE_TOP_IN_PALM_M = np.array([0.026, 0.005, 0.105])
+HAND_APPROACH_DZ_M = 0.08  # palm raised over the grasp / place pose before and after
+HAND_PLACE_CLEARANCE_M = 0.005  # bottle bottom over the table when the hand opens (in the hole)
+#: IK seed for the hand poses (rad): elbow up, wrist rolled so that the palm faces down.
+HAND_IK_SEED_RAD = np.array([0.0, 1.2, -1.0, 0.0, 0.5, -1.5])
+#: Joint-limit margin every key pose of the hand clip keeps (rad).
+HAND_LIMIT_MARGIN_RAD = float(np.deg2rad(8.0))
 
 
 def min_jerk(tau: np.ndarray) -> np.ndarray:
@@ -90,20 +127,30 @@ def _tool_rotation(p_xy: np.ndarray, tilt_rad: float) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
-class _PiperIK:
-    """Damped least-squares IK of the tcp frame on our Piper model (6 arm joints)."""
+class _FrameIK:
+    """Damped least-squares IK of one frame of a Piper model (the 6 arm joints; any other joint,
+    e.g. the hand's, held at 0)."""
 
-    def __init__(self) -> None:
+    def __init__(self, model_name: str = "piper", frame: str = "tcp") -> None:
         import pinocchio as pin
 
         from teledex.hardware.models.loader import load_pinocchio
 
         self.pin = pin
-        self.model, self.data = load_pinocchio("piper")
-        self.fid = self.model.getFrameId("tcp")
+        self.model, self.data = load_pinocchio(model_name)
+        self.fid = self.model.getFrameId(frame)
         self.idx = [self.model.joints[self.model.getJointId(f"joint{i}")].idx_q for i in range(1, 7)]
         self.lo = self.model.lowerPositionLimit[self.idx]
         self.hi = self.model.upperPositionLimit[self.idx]
+        self.label = f"{model_name} {frame}"
+
+    def fk(self, q6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,) m, rotation (3, 3)) of the frame in the world at arm joints ``q6`` (rad)."""
+        q = np.zeros(self.model.nq)
+        q[self.idx] = q6
+        self.pin.framesForwardKinematics(self.model, self.data, q)
+        m = self.data.oMf[self.fid]
+        return m.translation.copy(), m.rotation.copy()
 
     def solve(self, pos: np.ndarray, rot: np.ndarray, seed: np.ndarray) -> np.ndarray:
         pin = self.pin
@@ -121,7 +168,9 @@ class _PiperIK:
             dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), err)
             q6 = np.clip(q6 + dq, self.lo, self.hi)
         if np.linalg.norm(err) > 1e-6:
-            raise RuntimeError(f"clips_gen: Piper IK did not converge for tcp at {np.round(pos, 3).tolist()}")
+            raise RuntimeError(
+                f"clips_gen: IK of {self.label} did not converge for {np.round(pos, 3).tolist()}"
+            )
         return q6
 
 
@@ -129,7 +178,7 @@ def arm_waypoints() -> dict[str, np.ndarray]:
     """Named arm joint waypoints (rad) for the bottle_peg_in_hole scene."""
     objs = scene_objects("bottle_peg_in_hole")
     bottle, base = objs["bottle"][:2], objs["hole_base"][:2]
-    ik = _PiperIK()
+    ik = _FrameIK("piper", "tcp")
     seed = np.array([0.0, 1.4, -1.0, 0.0, 0.8, 0.0])
     out = {"home": ARM_HOME_RAD.copy()}
     for name, xy, z in (
@@ -162,6 +211,87 @@ def arm_clip() -> dict[str, np.ndarray]:
         k(17.0, "over_base", GRIPPER_OPEN_M),
         k(20.0, "home", GRIPPER_CLOSED_M),
         k(DURATION_S, "home", GRIPPER_CLOSED_M),
+    ]
+    return {
+        "t_s": t,
+        "values": keyframe_track(t, keys),
+        "names": np.array(ARM_CHANNELS),
+        "unit": np.array("rad"),
+    }
+
+
+def hand_rotation(p_xy: np.ndarray, pitch_rad: float = HAND_PITCH_RAD) -> np.ndarray:
+    """World rotation of the O6 palm frame for the top grasp at ``p_xy`` (m): fingers (z) along
+    the radial direction from the Piper base, pitched ``pitch_rad`` down; palm normal (x) down
+    and back; thumb (y) horizontal, to the left of the radial direction."""
+    yaw = float(np.arctan2(p_xy[1], p_xy[0]))
+    radial = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    z = radial * np.cos(pitch_rad) - up * np.sin(pitch_rad)
+    x = -up * np.cos(pitch_rad) - radial * np.sin(pitch_rad)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def hand_key_targets() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Cartesian key poses of the O6 palm frame (position m, rotation) in the world for the
+    ``bottle_peg_in_hole`` scene, from the objects' initial positions."""
+    objs = scene_objects("bottle_peg_in_hole")
+    bottle, base = objs["bottle"], objs["hole_base"]
+    top_z = TABLE_TOP_Z_M + OBJECT_HEIGHT_M["bottle"]  # bottle standing on the table
+    up = np.array([0.0, 0.0, HAND_APPROACH_DZ_M])
+
+    def palm(top_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rot = hand_rotation(top_w[:2])
+        return top_w - rot @ HAND_BOTTLE_TOP_IN_PALM_M, rot
+
+    grasp_top = np.array([bottle[0], bottle[1], top_z])
+    place_top = np.array([base[0], base[1], top_z + HAND_PLACE_CLEARANCE_M])
+    return {
+        "over_bottle": palm(grasp_top + up),
+        "grasp": palm(grasp_top),
+        "over_base": palm(place_top + up),
+        "place": palm(place_top),
+    }
+
+
+def hand_arm_waypoints() -> dict[str, np.ndarray]:
+    """Named arm joint waypoints (rad) of ``piper_reach_grasp_hand``, by IK of the O6 palm frame
+    on the combined Piper + O6 model; every pose keeps ``HAND_LIMIT_MARGIN_RAD`` to the limits."""
+    ik = _FrameIK(HAND_ROBOT_MODEL, HAND_IK_FRAME)
+    out = {"home": ARM_HOME_RAD.copy()}
+    for name, (pos, rot) in hand_key_targets().items():
+        q6 = ik.solve(pos, rot, HAND_IK_SEED_RAD)
+        if np.any(q6 < ik.lo + HAND_LIMIT_MARGIN_RAD) or np.any(q6 > ik.hi - HAND_LIMIT_MARGIN_RAD):
+            raise RuntimeError(
+                f"clips_gen: hand pose {name!r} needs arm joints {np.round(q6, 3).tolist()} rad, "
+                f"within {HAND_LIMIT_MARGIN_RAD:.3f} rad of the Piper limits"
+            )
+        out[name] = q6
+    return out
+
+
+def hand_arm_clip() -> dict[str, np.ndarray]:
+    """``piper_reach_grasp_hand``: joint1..6 (rad) + a constant gripper stroke (m) at 200 Hz,
+    timed to the glove clips (hand open 4-6 s, closed 7-14 s, open again by 15 s)."""
+    t = np.round(np.arange(int(round(DURATION_S * ARM_RATE_HZ)) + 1) / ARM_RATE_HZ, 9)
+    w = hand_arm_waypoints()
+
+    def k(t_s: float, pose: str) -> tuple[float, np.ndarray]:
+        return (t_s, np.concatenate([w[pose], [GRIPPER_CLOSED_M]]))
+
+    keys = [
+        k(0.0, "home"),
+        k(1.0, "home"),
+        k(4.0, "over_bottle"),
+        k(6.0, "grasp"),
+        k(7.0, "grasp"),
+        k(9.0, "over_bottle"),
+        k(12.0, "over_base"),
+        k(14.0, "place"),
+        k(15.0, "place"),
+        k(17.0, "over_base"),
+        k(20.0, "home"),
+        k(DURATION_S, "home"),
     ]
     return {
         "t_s": t,
@@ -249,6 +379,8 @@ def build(name: str) -> dict[str, np.ndarray]:
     """Arrays of clip ``name`` (keys t_s, values, names, unit)."""
     if name == "piper_reach_grasp":
         return arm_clip()
+    if name == "piper_reach_grasp_hand":
+        return hand_arm_clip()
     if name.startswith("glove_open_close_"):
         return glove_clip(name.rsplit("_", 1)[1])
     raise KeyError(f"unknown clip {name!r} (known: {', '.join(CLIP_NAMES)})")
