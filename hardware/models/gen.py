@@ -35,7 +35,12 @@ HAND_MODELS: tuple[str, ...] = (
     "linkerhand_l20_right",
     "linkerhand_l20_left",
 )
-COMBINED_MODELS: tuple[str, ...] = ("piper_linkerhand_o6_right", "piper_linkerhand_o6_left")
+COMBINED_MODELS: tuple[str, ...] = (
+    "piper_linkerhand_o6_right",
+    "piper_linkerhand_o6_left",
+    "piper_linkerhand_l10_right",
+    "piper_linkerhand_l10_left",
+)
 MODEL_NAMES: tuple[str, ...] = ARM_MODELS + HAND_MODELS + COMBINED_MODELS
 
 MODELS_DIR = Path(__file__).resolve().parent
@@ -67,6 +72,9 @@ def build_spec(name: str) -> RobotSpec:
     if name.startswith("piper_linkerhand_o6_"):
         side = name.rsplit("_", 1)[1]
         return _combine(piper_spec(gripper_geometry=False), o6_spec(side), name)
+    if name in ("piper_linkerhand_l10_right", "piper_linkerhand_l10_left"):
+        side = name.rsplit("_", 1)[1]
+        return _combine(piper_spec(gripper_geometry=False), l10_spec(side), name)
     raise KeyError(f"unknown robot model {name!r} (known: {', '.join(MODEL_NAMES)})")
 
 

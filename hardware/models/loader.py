@@ -108,14 +108,15 @@ def model_info(name: str) -> ModelInfo:
             piper.GRIPPER_STROKE_M,
         )
     if name in COMBINED_MODELS:
+        hand_table = l10 if "_linkerhand_l10_" in name else o6
         return ModelInfo(
             name,
             "arm+hand",
             urdf_path(name),
-            arm_actuated + o6.ACTUATED,
+            arm_actuated + hand_table.ACTUATED,
             mimic,
             limits,
-            ("tcp",) + o6.TIP_FRAMES,
+            ("tcp",) + hand_table.TIP_FRAMES,
             "flange",
             "base_link",
             piper.GRIPPER_JOINTS,
