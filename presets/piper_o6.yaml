@@ -19,7 +19,7 @@ operator:
   arm:
     type: piper_leader
     bus: {interface: socketcan, channel: can2, bitrate: 1000000}
-    sim_clip: piper_reach_grasp
+    sim_clip: piper_reach_grasp_hand   # arm path for the O6 mounted on the flange
   hand:
     type: udexreal_glove
     side: right

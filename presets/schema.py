@@ -81,6 +81,7 @@ class PiperLeaderConfig:
 
     def check(self, f: _Ctx) -> None:
         f.range("timeout_s", self.timeout_s, 0.005, 10.0)
+        _check_clip(f, "sim_clip", self.sim_clip)
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,8 @@ class UdexRealGloveConfig:
     def check(self, f: _Ctx) -> None:
         f.range("port", self.port, 0, 65535)
         f.range("timeout_s", self.timeout_s, 0.005, 10.0)
+        if self.sim_clip is not None:
+            _check_clip(f, "sim_clip", self.sim_clip)
 
 
 @dataclass(frozen=True)
@@ -266,6 +269,17 @@ class Preset:
                 f.fail("operator", "joint_map mode needs operator.arm and/or operator.hand")
             if self.operator.hand is not None and not self.mapping.hand:
                 f.fail("mapping.hand", "a glove operator needs a channel map (robot joint -> glove channel)")
+
+
+def _check_clip(f: _Ctx, key: str, name: str) -> None:
+    """A simulated operator's clip: a shipped clip name or an existing .npz path."""
+    from pathlib import Path
+
+    from teledex.hardware.sim.clips import available_clips
+
+    shipped = available_clips()
+    if name not in shipped and not (name.endswith(".npz") and Path(name).is_file()):
+        f.fail(key, f"no shipped clip {name!r} and no such .npz file", shipped)
 
 
 # ---------------------------------------------------------------------------------------------

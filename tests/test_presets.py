@@ -75,6 +75,7 @@ BAD = [
     ("mapping.hand.index_mcp_pitch.channel", "q9", "mapping.hand.index_mcp_pitch.channel", "not a channel"),
     ("record.rate_hz", float("nan"), "record.rate_hz", "finite"),
     ("arm.bus.interface", "usb", "arm.bus.interface", "not allowed"),
+    ("operator.arm.sim_clip", "no_such_clip", "operator.arm.sim_clip", "no shipped clip"),
 ]
 
 
