@@ -104,6 +104,75 @@ class UdexRealGloveConfig:
 
 
 @dataclass(frozen=True)
+class VrOpenXRConfig:
+    """VR hand tracking (OpenXR 26 joints + wrist pose, PICO / Quest) as JSON over UDP.
+
+    ``clutch_controller`` / ``clutch_input``: which controller value engages the arm (default the
+    controller of ``side``); pressed at >= ``clutch_threshold``. ``sim_clip``: the keypoint clip
+    the simulated headset replays (default ``openxr_hand_<side>``) at ``sim_rate_hz``.
+    """
+
+    type: Literal["vr_openxr"]
+    side: Literal["right", "left"]
+    host: str = "127.0.0.1"
+    port: int = 9763
+    timeout_s: float = 0.25
+    clutch_controller: Literal["right", "left"] | None = None
+    clutch_input: Literal["grip", "trigger"] = "grip"
+    clutch_threshold: float = 0.5
+    sim_clip: str | None = None
+    sim_rate_hz: float = 72.0
+
+    def check(self, f: _Ctx) -> None:
+        f.range("port", self.port, 0, 65535)
+        f.range("timeout_s", self.timeout_s, 0.005, 10.0)
+        f.range("clutch_threshold", self.clutch_threshold, 0.01, 1.0)
+        f.range("sim_rate_hz", self.sim_rate_hz, 10.0, 240.0)
+
+
+@dataclass(frozen=True)
+class WebcamHandConfig:
+    """A webcam + MediaPipe Hands (optional extra ``teledex[webcam]``): 21 keypoints of one hand.
+
+    ``assumed_depth_m`` / ``hfov_deg`` turn the wrist's image position into a rough metric
+    position (only motion relative to the clutch engage pose is used). ``clutch``: ``always``
+    (engaged while the hand is tracked) or ``never``.
+    """
+
+    type: Literal["webcam_hand"]
+    side: Literal["right", "left"]
+    camera_index: int = 0
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    min_detection_confidence: float = 0.5
+    min_tracking_confidence: float = 0.5
+    model_complexity: int = 1
+    mirrored: bool = True
+    hfov_deg: float = 65.0
+    assumed_depth_m: float = 0.5
+    clutch: Literal["always", "never"] = "always"
+    timeout_s: float = 0.5
+    sim_clip: str | None = None
+
+    def check(self, f: _Ctx) -> None:
+        f.range("camera_index", self.camera_index, 0, 63)
+        f.range("width", self.width, 16, 3840)
+        f.range("height", self.height, 16, 2160)
+        f.range("fps", self.fps, 1, 120)
+        f.range("min_detection_confidence", self.min_detection_confidence, 0.0, 1.0)
+        f.range("min_tracking_confidence", self.min_tracking_confidence, 0.0, 1.0)
+        f.range("model_complexity", self.model_complexity, 0, 1)
+        f.range("hfov_deg", self.hfov_deg, 10.0, 170.0)
+        f.range("assumed_depth_m", self.assumed_depth_m, 0.05, 5.0)
+        f.range("timeout_s", self.timeout_s, 0.01, 10.0)
+
+
+#: operator.hand types that give hand keypoints + a wrist pose (hybrid mode) rather than joint channels
+KEYPOINT_OPERATOR_TYPES: tuple[str, ...] = ("vr_openxr", "webcam_hand")
+
+
+@dataclass(frozen=True)
 class RealSenseConfig:
     """Intel RealSense colour (+ depth) stream."""
 
@@ -140,7 +209,7 @@ class SimCameraConfig:
 ArmConfig = PiperArmConfig
 HandConfig = LinkerHandConfig
 OperatorArmConfig = PiperLeaderConfig
-OperatorHandConfig = UdexRealGloveConfig
+OperatorHandConfig = Union[UdexRealGloveConfig, VrOpenXRConfig, WebcamHandConfig]  # noqa: UP007
 CameraConfig = Union[RealSenseConfig, SimCameraConfig]  # noqa: UP007  (discriminated by `type`)
 
 # ---------------------------------------------------------------------------------------------
@@ -187,6 +256,44 @@ class ControlConfig:
 
     def check(self, f: _Ctx) -> None:
         f.range("rate_hz", self.rate_hz, 1.0, 1000.0)
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """``control.mode: hybrid``: hand by the keypoint retargeter, arm by Cartesian relative motion.
+
+    Arm (see :mod:`teledex.retarget.arm`): ``ee_frame`` of ``arm_model`` (default: the model of
+    the arm type) follows the operator's wrist motion relative to the clutch-engage pose, scaled
+    by ``position_scale`` and rotated into the robot base by ``operator_to_base_rpy_deg`` (roll,
+    pitch, yaw; R = Rz Ry Rx); target positions are clamped into the base-frame box
+    ``workspace_min_m`` .. ``workspace_max_m``; Cartesian speed capped at ``max_linear_m_s`` /
+    ``max_angular_rad_s``, joint speed at ``velocity_limit_scale`` x the model's limits.
+    Hand: ``hand_config`` a retargeter YAML (default: the one shipped with the hand model);
+    ``max_failed_frames`` consecutive infeasible retargeting frames are held before the run stops.
+    """
+
+    arm_model: str | None = None
+    ee_frame: str = "flange"
+    position_scale: float = 1.0
+    operator_to_base_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    follow_orientation: bool = True
+    max_linear_m_s: float = 0.6
+    max_angular_rad_s: float = 2.5
+    velocity_limit_scale: float = 0.8
+    workspace_min_m: tuple[float, float, float] = (-0.7, -0.7, 0.0)
+    workspace_max_m: tuple[float, float, float] = (0.7, 0.7, 0.8)
+    hand_config: str | None = None
+    max_failed_frames: int = 20
+
+    def check(self, f: _Ctx) -> None:
+        f.range("position_scale", self.position_scale, 0.01, 10.0)
+        f.range("max_linear_m_s", self.max_linear_m_s, 0.001, 5.0)
+        f.range("max_angular_rad_s", self.max_angular_rad_s, 0.001, 20.0)
+        f.range("velocity_limit_scale", self.velocity_limit_scale, 0.01, 1.0)
+        f.range("max_failed_frames", self.max_failed_frames, 1, 100000)
+        for k in range(3):
+            if self.workspace_min_m[k] >= self.workspace_max_m[k]:
+                f.fail("workspace_max_m", f"must exceed workspace_min_m on every axis (axis {k})")
 
 
 @dataclass(frozen=True)
@@ -262,9 +369,19 @@ class Preset:
     mapping: MappingConfig = MappingConfig()
     record: RecordConfig = RecordConfig()
     sim: SimConfig = SimConfig()
+    hybrid: HybridConfig = HybridConfig()
+    calibration: str | None = None  # operator calibration file; default: the per-device user file
 
     def check(self, f: _Ctx) -> None:
+        hand_op = self.operator.hand
+        if self.control.mode == "hybrid":
+            if hand_op is None or hand_op.type not in KEYPOINT_OPERATOR_TYPES:
+                f.fail("operator.hand", "hybrid mode needs a hand-tracking operator", list(KEYPOINT_OPERATOR_TYPES))
+            if self.operator.arm is not None:
+                f.fail("operator.arm", "hybrid mode drives the arm from the hand's wrist pose; remove operator.arm")
         if self.control.mode == "joint_map":
+            if hand_op is not None and hand_op.type in KEYPOINT_OPERATOR_TYPES:
+                f.fail("control.mode", f"a {hand_op.type} operator gives hand keypoints: use mode hybrid", ["hybrid"])
             if self.operator.arm is None and self.operator.hand is None:
                 f.fail("operator", "joint_map mode needs operator.arm and/or operator.hand")
             if self.operator.hand is not None and not self.mapping.hand:
