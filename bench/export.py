@@ -81,7 +81,7 @@ def main() -> None:
         for col in ("mode", "video", "frames", "wall s", "frames/s", "x real time"):
             table.add_column(col, justify="left" if col in ("mode", "video") else "right")
         for name, kw in modes:
-            walls = []
+            walls: list[float] = []
             frames = 0
             video = ""
             for i in range(args.runs):

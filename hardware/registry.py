@@ -123,6 +123,23 @@ def _build_sim_camera(cfg: Any, name: str) -> Any:
     )
 
 
+def _build_vr(cfg: Any, name: str) -> Any:
+    return _lazy("teledex.hardware.devices.vr_openxr:VrOpenXRHand")(
+        name=name,
+        host=cfg.host,
+        port=cfg.port,
+        side=cfg.side,
+        timeout_s=cfg.timeout_s,
+        clutch_controller=cfg.clutch_controller,
+        clutch_input=cfg.clutch_input,
+        clutch_threshold=cfg.clutch_threshold,
+    )
+
+
+def _build_webcam_hand(cfg: Any, name: str) -> Any:
+    return _lazy("teledex.hardware.devices.webcam_hand:build_from_config")(cfg, name)
+
+
 _BUILTIN: dict[str, HardwareType] = {
     t.type_name: t
     for t in (
@@ -130,6 +147,8 @@ _BUILTIN: dict[str, HardwareType] = {
         HardwareType("linkerhand", "hand", _schema("LinkerHandConfig"), _build_linkerhand),
         HardwareType("piper_leader", "operator_arm", _schema("PiperLeaderConfig"), _build_leader),
         HardwareType("udexreal_glove", "operator_hand", _schema("UdexRealGloveConfig"), _build_glove),
+        HardwareType("vr_openxr", "operator_hand", _schema("VrOpenXRConfig"), _build_vr),
+        HardwareType("webcam_hand", "operator_hand", _schema("WebcamHandConfig"), _build_webcam_hand),
         HardwareType("realsense", "camera", _schema("RealSenseConfig"), _build_realsense),
         HardwareType("sim", "camera", _schema("SimCameraConfig"), _build_sim_camera),
     )

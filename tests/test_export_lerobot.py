@@ -114,8 +114,9 @@ def decode_at(path: Path, times_s: list[float]) -> list[np.ndarray]:
     out: list[np.ndarray | None] = [None] * len(times_s)
     with av.open(str(path)) as ic:
         st = ic.streams.video[0]
+        tb = float(st.time_base or 0)
         for fr in ic.decode(st):
-            key = round(float(fr.pts * st.time_base) * 1e4)
+            key = round(float(fr.pts or 0) * tb * 1e4)
             if key in want:
                 out[want[key]] = fr.to_ndarray(format="rgb24")
     assert all(o is not None for o in out), "a requested timestamp has no frame"
@@ -294,7 +295,8 @@ def test_reencode_off_grid_at_lower_rate(data: dict[str, Path], tmp_path: Path) 
     assert np.abs(frames[5].astype(int) - img(10)).mean() < 4.0
     pk = scan_packets(out / "videos" / "observation.images.top" / "chunk-000" / "file-000.mp4")
     assert pk.codec == "h264" and pk.pix_fmt == "yuv420p" and pk.time_base == Fraction(1, 15)
-    np.testing.assert_array_equal(pk.pts, np.arange(20)) and np.testing.assert_array_equal(pk.dts, pk.pts)
+    np.testing.assert_array_equal(pk.pts, np.arange(20))
+    np.testing.assert_array_equal(pk.dts, pk.pts)
     assert pk.key[0] and not (~pk.key[:-1] & ~pk.key[1:]).any()  # g=2: a keyframe at least every 2nd frame
     assert validate_lerobot(out).ok
 

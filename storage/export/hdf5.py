@@ -185,10 +185,10 @@ def _robomimic_episode(data: Any, name: str, ep: SourceEpisode, compression: str
         h, w = ep.camera_shape(cam)
         o = _image_ds(obs, f"{cam}_image", T, h, w, compression)
         no = _image_ds(next_obs, f"{cam}_image", T, h, w, compression)
-        for k, img in enumerate(_images(ep, cam)):
-            o[k] = img
-            if k > 0:
-                no[k - 1] = img
+        for fi, img in enumerate(_images(ep, cam)):
+            o[fi] = img
+            if fi > 0:
+                no[fi - 1] = img
         if T:
             no[T - 1] = o[T - 1]
     _write_teledex(g, ep)

@@ -320,8 +320,8 @@ def build_features(ep: SourceEpisode, fps: int, codec: str) -> dict[str, dict[st
             "names": ["height", "width", "channels"],
             "info": _video_info(h, w, fps, codec),
         }
-    for k, v in DEFAULT_FEATURES.items():
-        feats[k] = json.loads(json.dumps(v))
+    for k, dv in DEFAULT_FEATURES.items():
+        feats[k] = json.loads(json.dumps(dv))
     return feats
 
 
@@ -440,6 +440,7 @@ class _VideoFiles:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.created.append(path)
         oc = av.open(str(path), mode="w", format="mp4", options={"video_track_timescale": str(self.fps)})
+        st: Any
         if mode == "remux":
             st = oc.add_stream_from_template(template)
         else:

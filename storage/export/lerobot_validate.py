@@ -353,10 +353,10 @@ def _check_episodes(
         c.add("totals.episodes", "meta/info.json", f"total_episodes {info.get('total_episodes')}, meta/episodes has {len(rows)}")
     prev = 0
     for r in rows:
-        e = r["episode_index"]
+        ei = r["episode_index"]
         a, b, n = r["dataset_from_index"], r["dataset_to_index"], r["length"]
         if a != prev or not _is_int(n) or n <= 0 or b - a != n:
-            c.add("episodes.ranges", r["_file"], f"episode {e}: dataset_from_index {a}, dataset_to_index {b}, "
+            c.add("episodes.ranges", r["_file"], f"episode {ei}: dataset_from_index {a}, dataset_to_index {b}, "
                   f"length {n}: expected from {prev} and to - from == length > 0")
             return None
         prev = b
@@ -367,10 +367,10 @@ def _check_episodes(
         if not isinstance(tl, list) or not tl or any(x not in tasks for x in tl):
             c.add("episodes.tasks", r["_file"], f"episode {r['episode_index']}: tasks {tl!r} not all in meta/tasks.parquet")
             break
-    for f in feats:
+    for fk in feats:
         for s in STAT_KEYS:
-            if f"stats/{f}/{s}" not in have:
-                c.add("episodes.stats", rows[0]["_file"], f"column stats/{f}/{s} missing")
+            if f"stats/{fk}/{s}" not in have:
+                c.add("episodes.stats", rows[0]["_file"], f"column stats/{fk}/{s} missing")
                 break
     c.rep.episodes = len(rows)
     c.rep.frames = prev
@@ -455,8 +455,8 @@ def _check_data(
             c.add("data.columns", rel, f"video features stored as columns: {vids}")
         for k, arr in cols.items():
             if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-                bad = int(np.flatnonzero(~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1))[0])
-                c.add("data.finite", rel, f"row {bad}: {k} is not finite")
+                first_bad = int(np.flatnonzero(~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1))[0])
+                c.add("data.finite", rel, f"row {first_bad}: {k} is not finite")
         if "index" in cols:
             idx = cols["index"]
             want = row0 + np.arange(n)
@@ -467,36 +467,36 @@ def _check_data(
         if "episode_index" in cols and "frame_index" in cols:
             e_col, f_col = cols["episode_index"], cols["frame_index"]
             for r in ep_by_file.get(rel, []):
-                a, b, e = r["dataset_from_index"] - row0, r["dataset_to_index"] - row0, r["episode_index"]
+                a, b, ei = r["dataset_from_index"] - row0, r["dataset_to_index"] - row0, r["episode_index"]
                 if a < 0 or b > n:
-                    c.add("data.episode", rel, f"episode {e}: rows {r['dataset_from_index']}..{r['dataset_to_index']} "
+                    c.add("data.episode", rel, f"episode {ei}: rows {r['dataset_from_index']}..{r['dataset_to_index']} "
                           f"not in this file (rows {row0}..{row0 + n})")
                     continue
-                bad = np.flatnonzero(e_col[a:b] != e)
+                bad = np.flatnonzero(e_col[a:b] != ei)
                 if bad.size:
                     c.add("data.episode", rel, f"row {row0 + a + int(bad[0])}: episode_index {int(e_col[a + bad[0]])}, "
-                          f"expected {e}")
+                          f"expected {ei}")
                 fi = f_col[a:b]
                 bad = np.flatnonzero(fi != np.arange(b - a))
                 if bad.size:
                     j = int(bad[0])
-                    c.add("data.frame_index", rel, f"episode {e} frame {j}: frame_index {int(fi[j])}, expected {j}")
+                    c.add("data.frame_index", rel, f"episode {ei} frame {j}: frame_index {int(fi[j])}, expected {j}")
                 if "timestamp" in cols:
                     ts = cols["timestamp"][a:b].astype(np.float64)
                     err = np.abs(ts - np.arange(b - a) / fps)
                     bad = np.flatnonzero(err > TOL_S)
                     if bad.size:
                         j = int(bad[0])
-                        c.add("data.timestamp", rel, f"episode {e} frame {j}: timestamp {ts[j]:.6f}, expected "
+                        c.add("data.timestamp", rel, f"episode {ei} frame {j}: timestamp {ts[j]:.6f}, expected "
                               f"frame_index / fps = {j / fps:.6f} (tolerance {TOL_S:g} s)")
                 if "task_index" in cols:
                     tix = cols["task_index"][a:b]
                     bad = np.flatnonzero((tix < 0) | (tix >= len(tasks)))
                     if bad.size:
-                        c.add("data.task_index", rel, f"episode {e} frame {int(bad[0])}: task_index "
+                        c.add("data.task_index", rel, f"episode {ei} frame {int(bad[0])}: task_index "
                               f"{int(tix[bad[0]])} not in meta/tasks.parquet ({len(tasks)} tasks)")
                     elif tasks and any(tasks[int(x)] not in (r["tasks"] or []) for x in np.unique(tix)):
-                        c.add("data.task_index", rel, f"episode {e}: task_index values {np.unique(tix).tolist()} "
+                        c.add("data.task_index", rel, f"episode {ei}: task_index values {np.unique(tix).tolist()} "
                               f"do not match its tasks {r['tasks']}")
         row0 += n
     if row0 != info.get("total_frames"):
