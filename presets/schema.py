@@ -136,7 +136,10 @@ class WebcamHandConfig:
 
     ``assumed_depth_m`` / ``hfov_deg`` turn the wrist's image position into a rough metric
     position (only motion relative to the clutch engage pose is used). ``clutch``: ``always``
-    (engaged while the hand is tracked) or ``never``.
+    (engaged while the hand is tracked) or ``never``. ``mirrored``: flip frames horizontally before
+    detection (the selfie view MediaPipe's handedness labels assume; the geometry is flipped
+    back). The operator frame has the camera as origin, x towards the operator: for a camera
+    facing the operator use ``hybrid.operator_to_base_rpy_deg: [0, 0, 180]``.
     """
 
     type: Literal["webcam_hand"]
@@ -154,6 +157,7 @@ class WebcamHandConfig:
     clutch: Literal["always", "never"] = "always"
     timeout_s: float = 0.5
     sim_clip: str | None = None
+    source: Literal["camera", "sim"] = "camera"  # sim: replay sim_clip as detections (no camera, no MediaPipe)
 
     def check(self, f: _Ctx) -> None:
         f.range("camera_index", self.camera_index, 0, 63)
