@@ -424,3 +424,20 @@ def test_av1_reencode(data: dict[str, Path], tmp_path: Path) -> None:
     # 23 frame periods at 30 fps = 11.5 at 15 fps: 13 grid points, the last one takes source frame 23
     assert_levels(frames, [min(2 * j, 23) for j in range(13)])
     assert validate_lerobot(out).ok
+
+
+def test_episode_without_cameras(tmp_path: Path) -> None:
+    s = tmp_path / "session_2025-01-09_00-00-00"
+    s.mkdir()
+    w = EpisodeWriter(s, s.name, 0, ["arm"], JOINTS, [], {"task": "t", "record_hz": 30.0}, fsync=False)
+    for i in range(9):
+        t = 10**12 + int(round(i * 1e9 / 30))
+        w.add_frame(t, np.full(3, i, np.float32), np.zeros(3), np.full(3, i, np.float32), stamps={"arm": t})
+    w.close()
+    out = tmp_path / "nocam"
+    res = export_lerobot([s], out)  # fps from the record rate
+    assert res.fps == 30 and res.episodes[0].video == {}
+    ds = load(out)
+    assert ds["info"]["video_path"] is None and not any(f["dtype"] == "video" for f in ds["info"]["features"].values())
+    assert [r["observation.state"][0] for r in ds["rows"]] == list(range(9))
+    assert validate_lerobot(out).ok
