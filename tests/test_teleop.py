@@ -63,7 +63,9 @@ def test_teleop_10s_follows_the_operators_with_bounded_error() -> None:
         for g, dev in rig.robot.items():
             q = dev.read().q
             err = np.abs(q - res.applied[g].q)
-            tol = np.where(np.asarray(dev.features.units) == "m", 0.004, np.deg2rad(3.0))
+            # the hand may be closed on the bottle at t = 10 s (the clip grasps at 6-14 s): contact
+            # keeps its fingers short of the command, so it gets a wider bound than the free arm
+            tol = np.where(np.asarray(dev.features.units) == "m", 0.004, np.deg2rad(3.0 if g == "arm" else 10.0))
             assert np.all(err < tol), (g, err)
         # the arm followed the leader: the last command is the leader's last target (within one step limit)
         leader = last["leader"].joint_targets["arm"]
