@@ -26,8 +26,11 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
+# Every benchmark in bench/ (each prints medians and p99); one alone: make bench BENCH=teleop
+BENCH ?= teleop record retarget export
 bench: $(STAMP)
-	$(BIN)/python bench/teleop.py
+	@set -e; for b in $(BENCH); do \
+	  if [ -f bench/$$b.py ]; then echo "== bench/$$b.py"; $(BIN)/python bench/$$b.py; fi; done
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
