@@ -14,6 +14,9 @@ from typing import Any, Self
 from teledex.hardware import registry
 from teledex.presets.loader import LoadedPreset
 
+#: device names of the hand operators by preset type (they appear in error messages)
+_OPERATOR_NAMES = {"udexreal_glove": "glove", "vr_openxr": "vr", "webcam_hand": "webcam"}
+
 
 class Rig:
     def __init__(
@@ -35,7 +38,11 @@ class Rig:
         if self.leader_cfg is not None:
             self.operators["arm"] = registry.build(self.leader_cfg, "leader")
         if self.glove_cfg is not None:
-            self.operators["hand"] = registry.build(self.glove_cfg, "glove")
+            self.operators["hand"] = registry.build(self.glove_cfg, _OPERATOR_NAMES.get(self.glove_cfg.type, "glove"))
+        from teledex.operator_calibration import resolve_calibration
+
+        #: the operator calibration teleop / record use (None: uncalibrated); see calibration_info()
+        self.calibration: Any = resolve_calibration(p, sim, loaded.source)
         self.cameras: dict[str, Any] = {}
         self.camera_cfgs: dict[str, Any] = {}
         if cameras:
@@ -46,6 +53,10 @@ class Rig:
                 self.camera_cfgs = dict(p.cameras)
                 self.cameras = {n: registry.build(c, n) for n, c in p.cameras.items()}
         self._open: list[Any] = []
+
+    def calibration_info(self) -> dict[str, Any] | None:
+        """The loaded operator calibration (path, sha256, device id, version ...) for metadata, or None."""
+        return None if self.calibration is None else self.calibration.info()
 
     @property
     def robot(self) -> dict[str, Any]:

@@ -274,6 +274,8 @@ class HybridConfig:
     ``max_angular_rad_s``, joint speed at ``velocity_limit_scale`` x the model's limits.
     Hand: ``hand_config`` a retargeter YAML (default: the one shipped with the hand model);
     ``max_failed_frames`` consecutive infeasible retargeting frames are held before the run stops.
+    ``ready_pose``: arm joint targets (the arm's units, every joint) the arm first moves to in
+    joint space at ``ready_speed_rad_s`` before the clutch can engage (empty: start where it is).
     """
 
     arm_model: str | None = None
@@ -288,8 +290,11 @@ class HybridConfig:
     workspace_max_m: tuple[float, float, float] = (0.7, 0.7, 0.8)
     hand_config: str | None = None
     max_failed_frames: int = 20
+    ready_pose: tuple[float, ...] = ()
+    ready_speed_rad_s: float = 0.8
 
     def check(self, f: _Ctx) -> None:
+        f.range("ready_speed_rad_s", self.ready_speed_rad_s, 0.01, 5.0)
         f.range("position_scale", self.position_scale, 0.01, 10.0)
         f.range("max_linear_m_s", self.max_linear_m_s, 0.001, 5.0)
         f.range("max_angular_rad_s", self.max_angular_rad_s, 0.001, 20.0)

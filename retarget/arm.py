@@ -398,13 +398,15 @@ class CartesianArmController:
         assert self.q_cmd is not None
         cfg = self.config
         q = self.q_cmd
+        # a joint already inside the limit margin may stay there, but not go further out
+        lo, hi = np.minimum(self.q_lo, q), np.maximum(self.q_hi, q)
         for _ in range(max(1, cfg.iterations)):
             T = self.fk(q)
             e = pose_error(target, T)
             e[:3] = _cap_norm(e[:3], cfg.max_linear_m_s * self.dt_s)
             e[3:] = _cap_norm(e[3:], cfg.max_angular_rad_s * self.dt_s)
             prob = build_ik_problem(
-                self.jacobian(q), e, q, self.q_lo, self.q_hi, self.dq_max, self.task_weight,
+                self.jacobian(q), e, q, lo, hi, self.dq_max, self.task_weight,
                 cfg.damping, self.q_posture, cfg.posture_weight,
             )
             q = q + self.solver.solve(prob)

@@ -5,7 +5,8 @@ JSON string, as XRoboToolkit does). Each packet carries the clip's hand (its ``s
 at the send time, both controllers' ``grip`` / ``trigger``, the head pose, ``seq`` (0, 1, 2 ...)
 and ``timeStampNs`` on a sender clock = our monotonic clock + ``clock_offset_ns`` (a different
 clock on purpose, so the receiver's offset estimation is exercised). Packets go out at
-``rate_hz`` (72 Hz by default, a Quest / PICO frame rate) with +-``jitter_s`` send-time jitter.
+``rate_hz`` (72 Hz by default, a Quest / PICO frame rate) with +-``jitter_s`` send-time jitter;
+``speed`` > 1 plays the clip faster (tests).
 
 ``cue(segment)`` restarts the playback at the start of a named clip segment and loops inside
 it (``teledex calibrate --sim`` uses it to hold the pose it asks for); ``cue(None)`` plays the
@@ -88,9 +89,12 @@ class VrOpenXRSimulator:
         clock_offset_ns: int = 123_456_789_000,
         start_s: float = 0.0,
         seed: int | None = 0,
+        speed: float = 1.0,
     ) -> None:
         if rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
+        if speed <= 0:
+            raise ValueError("speed must be > 0")
         self.side = side or clip.side
         if self.side not in HAND_KEYS:
             raise ValueError(f"side must be 'left' or 'right', got {self.side!r}")
@@ -100,6 +104,7 @@ class VrOpenXRSimulator:
         self.rate_hz = float(rate_hz)
         self.jitter_s = float(jitter_s)
         self.clock_offset_ns = int(clock_offset_ns)
+        self.speed = float(speed)
         self._rng = random.Random(seed)
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
@@ -156,7 +161,7 @@ class VrOpenXRSimulator:
         """The clip time (s) being played at monotonic time ``now_s``."""
         now = time.monotonic() if now_s is None else now_s
         with self._lock:
-            el = now - self._t0
+            el = (now - self._t0) * self.speed
             if self._window is None:
                 return el % self.clip.duration_s
             a, b = self._window

@@ -55,6 +55,10 @@ class SimBackend:
             return dataclasses.replace(cfg, bus=bus)
         if getattr(cfg, "type", None) == "udexreal_glove":
             return dataclasses.replace(cfg, host="127.0.0.1", port=0)
+        if getattr(cfg, "type", None) == "vr_openxr":
+            return dataclasses.replace(cfg, host="127.0.0.1", port=0)
+        if getattr(cfg, "type", None) == "webcam_hand":
+            return dataclasses.replace(cfg, source="sim")  # the clip replayed as detections, in-process
         return cfg
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -108,6 +112,18 @@ class SimBackend:
             self._sims.append(sim)
             self.by_source["leader"] = sim
             self.injector.attach("leader", sim)
+        if glove_cfg is not None and glove_cfg.type == "vr_openxr":
+            from teledex.hardware.devices.vr_openxr_sim import VrOpenXRSimulator
+            from teledex.hardware.sim.keypoint_clips import load_keypoint_clip
+
+            clip = load_keypoint_clip(glove_cfg.sim_clip or f"openxr_hand_{glove_cfg.side}")
+            vsim = VrOpenXRSimulator("127.0.0.1", glove.port, clip, side=glove_cfg.side, rate_hz=glove_cfg.sim_rate_hz)
+            vsim.start()
+            self._sims.append(vsim)
+            self.by_source["vr"] = vsim
+            glove_cfg = None  # a headset, not a glove
+        elif glove_cfg is not None and glove_cfg.type != "udexreal_glove":
+            glove_cfg = None  # e.g. webcam_hand: simulated in-process by its own detector (source: sim)
         if glove_cfg is not None:
             from teledex.hardware.devices.glove_udexreal_sim import GloveSimulator
 
