@@ -47,10 +47,11 @@ def _root(
 
 
 def _register() -> None:
-    from teledex.cli import export, presets, record, stubs, teleop
+    from teledex.cli import calibrate, export, presets, record, stubs, teleop
 
     presets.register(app)
     teleop.register(app)
+    calibrate.register(app)
     record.register(app)
     export.register(app)
     try:

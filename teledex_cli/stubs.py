@@ -5,7 +5,6 @@ from __future__ import annotations
 import typer
 
 _PENDING = {
-    "calibrate": "operator calibration (static pose, ranges) is not implemented in this version",
     "validate": "episode validation is not implemented in this version",
 }
 
