@@ -1,0 +1,220 @@
+"""Benchmark: the hand-pose retargeter (QP) on O6, L10 and L20.
+
+Per hand model it runs the retargeter frame by frame over a keypoint clip and reports:
+
+* latency of ``HandRetargeter.step`` per frame (median, p90, p99, max; ms);
+* ``tip_err_mm``: mean distance between the robot fingertips and the calibrated operator
+  fingertips (the alignment targets), over frames and the 5 tips;
+* ``tip_err_best_mm``: the same for the per-frame optimum of the alignment cost alone, solved to
+  convergence without a time cap (multi-start: previous optimum, our output, the calibration pose);
+* ``pinch_gap_mm``: mean robot thumb-index tip distance over the frames where the operator's
+  thumb-index tip distance is under 30 mm (and the max, ``pinch_gap_max_mm``);
+* ``jerk``: mean |third difference| of the joint angles (rad/s^3 at the clip rate), and
+  ``lag_frames``: the shift (frames, sub-frame by a parabola) that best aligns our output with the
+  unfiltered per-frame optimum. The anchor is that optimum through the low-pass filter of the
+  public baseline (exponential, alpha = 0.2): ``anchor_jerk`` / ``anchor_lag_frames``.
+
+Clips: (a) synthetic (our human hand model going through open / fist / pinches / spread, with
+1.5 mm jitter; template calibration), or (b) ``--keypoints file.npy`` (T x 21 x 3, metres,
+MediaPipe order, any frame: it is put in the canonical wrist frame; the calibration is taken
+from the sequence itself: static pose = the 15 most open frames, pinch ranges = the whole
+sequence).
+
+Usage: python bench/retarget.py [--keypoints F.npy] [--hands o6,l10,l20] [--side right]
+                                [--frames 600] [--fps 30] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from teledex.retarget.calibration import calibrate_from_captures, template_calibration
+from teledex.retarget.hand import HandRetargeter
+from teledex.retarget.keypoints import TIP_INDICES, mirror_canonical, synthetic_clip, to_wrist_frame
+
+ANCHOR_ALPHA = 0.2
+PINCH_HUMAN_MM = 30.0
+
+
+def ema(x: np.ndarray, alpha: float) -> np.ndarray:
+    y = np.empty_like(x)
+    y[0] = x[0]
+    for t in range(1, len(x)):
+        y[t] = y[t - 1] + alpha * (x[t] - y[t - 1])
+    return y
+
+
+def jerk(q: np.ndarray, fps: float) -> float:
+    """Mean |third difference| of joint angles, rad/s^3."""
+    return float(np.mean(np.abs(np.diff(q, n=3, axis=0))) * fps**3)
+
+
+def lag_frames(q: np.ndarray, ref: np.ndarray, max_lag: int = 10) -> float:
+    """Shift k (frames) minimising mean |q[t] - ref[t - k]|^2, refined by a parabola."""
+    lags = np.arange(-3, max_lag + 1)
+    err = []
+    for k in lags:
+        if k >= 0:
+            a, b = q[k:], ref[: len(ref) - k]
+        else:
+            a, b = q[: len(q) + k], ref[-k:]
+        err.append(float(np.mean((a - b) ** 2)))
+    e = np.array(err)
+    i = int(np.argmin(e))
+    if 0 < i < len(e) - 1:
+        den = e[i - 1] - 2 * e[i] + e[i + 1]
+        off = 0.5 * (e[i - 1] - e[i + 1]) / den if den > 0 else 0.0
+        return float(lags[i] + off)
+    return float(lags[i])
+
+
+def sequence_calibration(model: str, kp: np.ndarray, human_side: str):
+    """Static pose = the 15 most open frames (wrist-tip distance over wrist-middle MCP distance);
+    ranges = the whole sequence."""
+    openness = np.linalg.norm(kp[:, list(TIP_INDICES)], axis=2).mean(axis=1) / np.linalg.norm(kp[:, 9], axis=1)
+    static = kp[np.argsort(openness)[-15:]]
+    return calibrate_from_captures(model, static, [kp], human_side=human_side, source="sequence")
+
+
+def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) -> dict[str, float]:
+    rt = HandRetargeter(model, calibration=calib)
+    n = len(kp)
+    # warm up (imports, first QP init) on a few frames, then start over
+    for f in kp[:5]:
+        rt.step(f)
+    rt.reset()
+    q = np.empty((n, rt.kin.n))
+    lat = np.empty(n)
+    targets = np.empty((n, rt.kin.k, 3))
+    iters = np.empty(n)
+    for t in range(n):
+        t0 = time.perf_counter()
+        q[t] = rt.step(kp[t])
+        lat[t] = time.perf_counter() - t0
+        targets[t] = rt.targets
+        iters[t] = rt.last_info.iterations
+    # the per-frame optimum of the alignment cost alone (multi-start, to convergence)
+    best = np.empty_like(q)
+    prev = rt.theta0.copy()
+    tip_rows = rt.tip_rows
+    w = rt._sqrt_w**2
+
+    def align_cost(qq: np.ndarray, tg: np.ndarray) -> float:
+        p = rt.kin.positions(qq)
+        return float(np.sum(w * np.sum((p - tg) ** 2, axis=1)))
+
+    for t in range(n):
+        cands = [rt.solve_alignment(targets[t], s) for s in (prev, q[t], rt.theta0)]
+        costs = [align_cost(c, targets[t]) for c in cands]
+        best[t] = cands[int(np.argmin(costs))]
+        prev = best[t]
+
+    def tip_err(qs: np.ndarray) -> float:
+        e = [np.linalg.norm(rt.kin.positions(qs[t])[tip_rows] - targets[t][tip_rows], axis=1).mean() for t in range(n)]
+        return float(np.mean(e)) * 1e3
+
+    human_gap = np.linalg.norm(kp[:, 8] - kp[:, 4], axis=1) * 1e3
+    pinch = np.nonzero(human_gap < PINCH_HUMAN_MM)[0]
+    gaps = np.array([np.linalg.norm(np.diff(rt.tip_positions(q[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
+    gaps_best = np.array([np.linalg.norm(np.diff(rt.tip_positions(best[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
+    anchor = ema(best, ANCHOR_ALPHA)
+    ms = lat * 1e3
+    return {
+        "median_ms": float(np.median(ms)),
+        "p90_ms": float(np.percentile(ms, 90)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(np.max(ms)),
+        "tip_err_mm": tip_err(q),
+        "tip_err_best_mm": tip_err(best),
+        "pinch_gap_mm": float(gaps.mean()) if gaps.size else float("nan"),
+        "jerk": jerk(q, fps),
+        "lag_frames": lag_frames(q, best),
+        # context
+        "pinch_gap_max_mm": float(gaps.max()) if gaps.size else float("nan"),
+        "pinch_gap_best_mm": float(gaps_best.mean()) if gaps_best.size else float("nan"),
+        "pinch_frames": int(pinch.size),
+        "anchor_jerk": jerk(anchor, fps),
+        "anchor_lag_frames": lag_frames(anchor, best),
+        "best_jerk": jerk(best, fps),
+        "mean_iterations": float(iters.mean()),
+        "dof": int(rt.kin.n),
+        "frames": int(n),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--keypoints", type=Path, default=None, help="T x 21 x 3 npy (m, MediaPipe order)")
+    ap.add_argument("--hands", default="o6,l10,l20")
+    ap.add_argument("--side", default="right", choices=["left", "right"], help="robot hand side")
+    ap.add_argument("--human-side", default="right", choices=["left", "right"], help="operator hand side of the file")
+    ap.add_argument("--frames", type=int, default=600, help="synthetic clip length")
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    console = Console()
+    if args.keypoints is not None:
+        raw = np.load(args.keypoints).astype(np.float64)
+        if raw.ndim != 3 or raw.shape[1:] != (21, 3):
+            raise SystemExit(f"{args.keypoints}: expected T x 21 x 3, got {raw.shape}")
+        kp = to_wrist_frame(raw)
+        clip = f"{args.keypoints.name} ({len(kp)} frames, sequence calibration)"
+        human_side = args.human_side
+    else:
+        kp = synthetic_clip(args.frames, args.fps, noise_m=0.0015, seed=args.seed)
+        clip = f"synthetic ({len(kp)} frames, 1.5 mm jitter, template calibration)"
+        human_side = "right"
+    results: dict[str, dict[str, float]] = {}
+    for h in [s.strip() for s in args.hands.split(",") if s.strip()]:
+        model = f"linkerhand_{h}_{args.side}"
+        frames = kp if human_side == args.side or args.keypoints is None else kp
+        if args.keypoints is None and args.side == "left":
+            frames = mirror_canonical(kp)
+            hs = "left"
+        else:
+            hs = human_side
+        calib = sequence_calibration(model, frames, hs) if args.keypoints is not None else template_calibration(model, human_side=hs)
+        console.print(f"{model}: running on {clip} ...", highlight=False)
+        results[model] = run_hand(model, frames, args.fps, calib, console)
+    t = Table(title=f"hand retargeting: {clip}")
+    cols = [
+        ("median ms", "median_ms", "{:.3f}"),
+        ("p90 ms", "p90_ms", "{:.3f}"),
+        ("p99 ms", "p99_ms", "{:.3f}"),
+        ("max ms", "max_ms", "{:.3f}"),
+        ("tip err mm", "tip_err_mm", "{:.2f}"),
+        ("best mm", "tip_err_best_mm", "{:.2f}"),
+        ("pinch gap mm", "pinch_gap_mm", "{:.2f}"),
+        ("(max)", "pinch_gap_max_mm", "{:.2f}"),
+        ("jerk", "jerk", "{:.1f}"),
+        ("anchor jerk", "anchor_jerk", "{:.1f}"),
+        ("lag", "lag_frames", "{:.2f}"),
+        ("anchor lag", "anchor_lag_frames", "{:.2f}"),
+        ("iters", "mean_iterations", "{:.2f}"),
+    ]
+    t.add_column("hand")
+    for label, _, _ in cols:
+        t.add_column(label, justify="right")
+    for model, r in results.items():
+        t.add_row(model, *[fmt.format(r[key]) for _, key, fmt in cols])
+    console.print(t)
+    console.print(
+        "targets: median <= 0.3 ms, p99 <= 1 ms (16-DoF); tip err within 1 mm of best; pinch gap <= 3 mm; "
+        "jerk <= anchor jerk with lag <= 1 frame. jerk in rad/s^3.",
+        highlight=False,
+    )
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+        console.print(f"wrote {args.json}", highlight=False)
+
+
+if __name__ == "__main__":
+    main()

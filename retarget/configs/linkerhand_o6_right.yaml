@@ -1,0 +1,24 @@
+# Hand-pose retargeting configuration for our linkerhand_o6_right model (teledex.hardware.models).
+# keypoints: per finger, [human keypoint (MediaPipe index), robot frame, alignment weight],
+#   from the finger root to the fingertip (the wrist, keypoint 0, is the robot base origin).
+# to_robot: rotation from the canonical wrist frame of a right human hand to the robot base frame.
+# theta0: the robot calibration pose (rad) matching the operator's static pose (flat open hand);
+#   joints not named are 0, clipped into the limits.
+# weights: a_align (1/m^2), a_couple (1/m^2), a_smooth (1/rad^2) of the three cost terms;
+#   sigma, tau: the pinch activation beta = 1 / (1 + exp(-sigma (rho - tau))).
+version: 1
+model: linkerhand_o6_right
+side: right
+to_robot: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+keypoints:
+  thumb: [[1, thumb_metacarpal, 0.25], [2, thumb_proximal, 0.5], [3, thumb_distal, 0.5], [4, thumb_tip, 1.0]]
+  index: [[5, index_proximal, 0.25], [6, index_distal, 0.5], [8, index_tip, 1.0]]
+  middle: [[9, middle_proximal, 0.25], [10, middle_distal, 0.5], [12, middle_tip, 1.0]]
+  ring: [[13, ring_proximal, 0.25], [14, ring_distal, 0.5], [16, ring_tip, 1.0]]
+  pinky: [[17, pinky_proximal, 0.25], [18, pinky_distal, 0.5], [20, pinky_tip, 1.0]]
+theta0: {}
+weights: {a_align: 1.0, a_couple: 10.0, a_smooth: 0.0005}
+sigma: 25.0
+tau: 0.75
+solver: {max_iter: 4, tol_rad: 0.001, damping: 1.0e-9, trust_rad: 0.6}
+guard: {min_confidence: 0.5, fade_frames: 5}

@@ -1,0 +1,463 @@
+"""The hand-pose retargeter: operator keypoints -> robot hand joint angles, one QP-based solve per frame.
+
+    >>> from teledex.retarget.hand import HandRetargeter
+    >>> rt = HandRetargeter("linkerhand_o6_right")              # shipped config, template calibration
+    >>> q_rad = rt.step(keypoints_wrist)                         # (21, 3) m, canonical wrist frame
+    >>> rt.last_info.iterations, rt.last_info.solve_time_s
+
+Pipeline per :meth:`HandRetargeter.step`:
+
+1. :class:`teledex.retarget.keypoints.KeypointGuard`: NaN / low-confidence keypoints are held,
+   then faded back in; a frame with nothing valid holds the robot (no solve).
+2. Left/right and frame: the operator's canonical keypoints are mirrored if the operator's hand
+   side differs from the robot's, then rotated into the robot base frame (``to_robot``).
+3. Calibration (:mod:`teledex.retarget.calibration`): p' = L p + D (segment scales, root offsets).
+4. Coupling weights beta_f from the operator's thumb-fingertip distances and the calibrated
+   pinch ranges (:mod:`teledex.retarget.costs`).
+5. Gauss-Newton / SQP steps (:mod:`teledex.retarget.solver`), one ProxSuite QP each, warm-started
+   from the previous frame, with the previous output as theta(t-1) of the smoothness term.
+
+Per-hand configuration is YAML shipped in ``teledex/retarget/configs/<model>.yaml``
+(:func:`load_hand_config`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from teledex.hardware.errors import PresetError, RetargetInfeasible, TeledexError
+from teledex.retarget.calibration import COUPLED_FINGERS, HandCalibration, template_calibration
+from teledex.retarget.costs import pinch_beta
+from teledex.retarget.keypoints import FINGERS, NUM_KEYPOINTS, TIP_INDICES, KeypointGuard
+from teledex.retarget.problem import CouplingIndex, HandKinematics
+from teledex.retarget.solver import GaussNewtonQP
+
+CONFIG_VERSION = 1
+MIRROR_X = np.diag([-1.0, 1.0, 1.0])
+
+__all__ = [
+    "HandConfig",
+    "HandRetargeter",
+    "RetargetInfeasible",
+    "RetargetInfo",
+    "available_configs",
+    "load_hand_config",
+]
+
+
+# -- configuration -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HandConfig:
+    """Retargeting configuration of one robot hand model (from its YAML file).
+
+    ``chains[f]``: human keypoints (MediaPipe index) of finger f from the root to the tip;
+    ``frames[f]``: the robot frame of each; ``point_weights[f]``: alignment weight of each pair.
+    ``to_robot_same_side`` (3, 3): rotation from the canonical wrist frame of a human hand of the
+    robot's side to the robot base frame. ``theta0``: the robot calibration pose (rad, joints not
+    named are 0, clipped into the limits). ``a_align``/``a_couple``/``a_smooth``, ``sigma``,
+    ``tau``: cost weights and the pinch activation. ``solver``/``guard``: iteration and
+    missing-data settings.
+    """
+
+    model: str
+    side: str
+    chains: dict[str, tuple[int, ...]]
+    frames: dict[str, tuple[str, ...]]
+    point_weights: dict[str, tuple[float, ...]]
+    to_robot_same_side: np.ndarray
+    theta0: dict[str, float]
+    a_align: float
+    a_couple: float
+    a_smooth: float
+    sigma: float
+    tau: float
+    solver: dict[str, float] = field(default_factory=dict)
+    guard: dict[str, float] = field(default_factory=dict)
+    source: str = ""
+
+    def to_robot(self, human_side: str) -> np.ndarray:
+        """(3, 3) map from the canonical wrist frame of a ``human_side`` hand to the robot base frame."""
+        if human_side not in ("left", "right"):
+            raise ValueError(f"hand side must be 'left' or 'right', got {human_side!r}")
+        w = np.asarray(self.to_robot_same_side, dtype=np.float64)
+        return w if human_side == self.side else w @ MIRROR_X
+
+    def all_frames(self) -> list[str]:
+        """The robot frames of every pair, finger by finger (the order of the target rows)."""
+        return [fr for f in self.chains for fr in self.frames[f]]
+
+    def keypoint_indices(self) -> list[int]:
+        return [k for f in self.chains for k in self.chains[f]]
+
+    def weights_array(self) -> np.ndarray:
+        return np.array([w for f in self.chains for w in self.point_weights[f]], dtype=np.float64)
+
+    def theta0_array(self, kin: HandKinematics) -> np.ndarray:
+        q = np.zeros(kin.n)
+        for j, v in self.theta0.items():
+            if j not in kin.actuated:
+                raise PresetError(self.source or self.model, f"theta0.{j}", "not an actuated joint", kin.actuated)
+            q[kin.actuated.index(j)] = float(v)
+        return kin.clip(q)
+
+    def robot_chain_positions(self, kin: HandKinematics) -> dict[str, np.ndarray]:
+        """Per finger ((len(chain) + 1), 3): the base origin then the chain frames at theta0 (m)."""
+        pos = kin.positions(self.theta0_array(kin)).copy()
+        rows = {fr: i for i, fr in enumerate(kin.frames)}
+        return {f: np.vstack([np.zeros(3), pos[[rows[fr] for fr in self.frames[f]]]]) for f in self.chains}
+
+
+def _configs_dir() -> Path:
+    return Path(str(resources.files("teledex.retarget").joinpath("configs")))
+
+
+def available_configs() -> list[str]:
+    """Robot hand models with a shipped retargeting configuration."""
+    d = _configs_dir()
+    return sorted(p.stem for p in d.glob("*.yaml")) if d.is_dir() else []
+
+
+_ALLOWED = {"version", "model", "side", "to_robot", "keypoints", "theta0", "weights", "sigma", "tau", "solver", "guard"}
+_SOLVER_KEYS = {"max_iter", "tol_rad", "damping", "trust_rad", "qp_eps_abs"}
+_GUARD_KEYS = {"min_confidence", "fade_frames"}
+_WEIGHT_KEYS = {"a_align", "a_couple", "a_smooth"}
+
+
+def _num(file: str, fld: str, v: Any, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise PresetError(file, fld, f"must be a number, got {v!r}")
+    if not np.isfinite(v) or (positive and v <= 0) or v < 0:
+        raise PresetError(file, fld, f"must be a finite {'positive' if positive else 'non-negative'} number, got {v!r}")
+    return float(v)
+
+
+def _real(file: str, fld: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise PresetError(file, fld, f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def parse_hand_config(d: Mapping[str, Any], file: str = "<config>") -> HandConfig:
+    """Strictly parse a configuration mapping (PresetError names the file and dotted field)."""
+    if not isinstance(d, Mapping):
+        raise PresetError(file, "", "must be a mapping")
+    unknown = sorted(set(d) - _ALLOWED)
+    if unknown:
+        raise PresetError(file, unknown[0], "unknown key", sorted(_ALLOWED))
+    for key in ("version", "model", "side", "keypoints", "weights", "sigma", "tau"):
+        if key not in d:
+            raise PresetError(file, key, "missing")
+    if d["version"] != CONFIG_VERSION:
+        raise PresetError(file, "version", f"unsupported version {d['version']!r}", [str(CONFIG_VERSION)])
+    side = d["side"]
+    if side not in ("left", "right"):
+        raise PresetError(file, "side", f"invalid value {side!r}", ["left", "right"])
+    kps = d["keypoints"]
+    if not isinstance(kps, Mapping) or set(kps) != set(FINGERS):
+        raise PresetError(file, "keypoints", "must map each finger to its chain", list(FINGERS))
+    chains: dict[str, tuple[int, ...]] = {}
+    frames: dict[str, tuple[str, ...]] = {}
+    pw: dict[str, tuple[float, ...]] = {}
+    for f in FINGERS:
+        entries = kps[f]
+        if not isinstance(entries, list) or not entries:
+            raise PresetError(file, f"keypoints.{f}", "must be a list of [keypoint, frame(, weight)]")
+        ks, fs, ws = [], [], []
+        for i, e in enumerate(entries):
+            if not isinstance(e, list) or len(e) not in (2, 3):
+                raise PresetError(file, f"keypoints.{f}[{i}]", "must be [keypoint index, robot frame] or [.., .., weight]")
+            k = e[0]
+            if isinstance(k, bool) or not isinstance(k, int) or not 0 < k < NUM_KEYPOINTS:
+                raise PresetError(file, f"keypoints.{f}[{i}]", f"keypoint index must be 1..20, got {k!r}")
+            if not isinstance(e[1], str):
+                raise PresetError(file, f"keypoints.{f}[{i}]", "robot frame must be a string")
+            ks.append(k)
+            fs.append(e[1])
+            ws.append(_num(file, f"keypoints.{f}[{i}]", e[2]) if len(e) == 3 else 1.0)
+        if ks != sorted(ks) or len(set(ks)) != len(ks):
+            raise PresetError(file, f"keypoints.{f}", "keypoints must run from the root to the tip")
+        if ks[-1] != TIP_INDICES[FINGERS.index(f)]:
+            raise PresetError(file, f"keypoints.{f}", f"the chain must end at the fingertip keypoint {TIP_INDICES[FINGERS.index(f)]}")
+        chains[f], frames[f], pw[f] = tuple(ks), tuple(fs), tuple(ws)
+    w = d["weights"]
+    if not isinstance(w, Mapping) or set(w) != _WEIGHT_KEYS:
+        raise PresetError(file, "weights", "must give exactly", sorted(_WEIGHT_KEYS))
+    tr = np.asarray(d.get("to_robot", np.eye(3).tolist()), dtype=np.float64)
+    if tr.shape != (3, 3) or not np.allclose(tr @ tr.T, np.eye(3), atol=1e-6) or np.linalg.det(tr) < 0:
+        raise PresetError(file, "to_robot", "must be a 3x3 rotation matrix")
+    theta0 = d.get("theta0") or {}
+    if not isinstance(theta0, Mapping):
+        raise PresetError(file, "theta0", "must map joint names to angles (rad)")
+    solver = d.get("solver") or {}
+    guard = d.get("guard") or {}
+    for name, sub, keys in (("solver", solver, _SOLVER_KEYS), ("guard", guard, _GUARD_KEYS)):
+        if not isinstance(sub, Mapping):
+            raise PresetError(file, name, "must be a mapping")
+        bad = sorted(set(sub) - keys)
+        if bad:
+            raise PresetError(file, f"{name}.{bad[0]}", "unknown key", sorted(keys))
+    return HandConfig(
+        model=str(d["model"]),
+        side=side,
+        chains=chains,
+        frames=frames,
+        point_weights=pw,
+        to_robot_same_side=tr,
+        theta0={str(k): _real(file, f"theta0.{k}", v) for k, v in theta0.items()},
+        a_align=_num(file, "weights.a_align", w["a_align"], positive=True),
+        a_couple=_num(file, "weights.a_couple", w["a_couple"]),
+        a_smooth=_num(file, "weights.a_smooth", w["a_smooth"]),
+        sigma=_num(file, "sigma", d["sigma"], positive=True),
+        tau=_real(file, "tau", d["tau"]),
+        solver={k: _num(file, f"solver.{k}", v) for k, v in solver.items()},
+        guard={k: _num(file, f"guard.{k}", v) for k, v in guard.items()},
+        source=file,
+    )
+
+
+def load_hand_config(name_or_path: str | Path) -> HandConfig:
+    """The shipped configuration of robot hand model ``name`` or a YAML file path."""
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml"):
+        p = _configs_dir() / f"{name_or_path}.yaml"
+        if not p.exists():
+            raise TeledexError(
+                f"no retargeting configuration for hand model {name_or_path!r} (shipped: {', '.join(available_configs())})"
+            )
+    try:
+        d = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as e:
+        raise PresetError(str(p), "", f"cannot read: {e}") from e
+    return parse_hand_config(d, str(p))
+
+
+# -- the retargeter -----------------------------------------------------------------------------------
+@dataclass
+class RetargetInfo:
+    """What the last :meth:`HandRetargeter.step` did.
+
+    ``status``: "converged" / "max_iter" (solver), "held" (no valid keypoint: no solve, the
+    previous angles returned); ``keypoint_status`` from the guard ("ok", "partial", "held");
+    ``iterations`` Gauss-Newton steps; ``qp_status`` the ProxSuite status of the last QP; cost
+    terms at the last linearisation (m^2, m^2, rad^2); ``beta`` coupling weights (index..pinky);
+    ``solve_time_s`` the whole step.
+    """
+
+    status: str = "not_run"
+    keypoint_status: str = ""
+    iterations: int = 0
+    qp_status: str = ""
+    qp_iterations: int = 0
+    l_align: float = 0.0
+    l_couple: float = 0.0
+    l_smooth: float = 0.0
+    cost: float = 0.0
+    beta: tuple[float, ...] = ()
+    solve_time_s: float = 0.0
+
+
+class HandRetargeter:
+    """Retarget operator hand keypoints to one robot hand's actuated joints (rad, model order).
+
+    ``hand_model_name``: a robot hand model with a shipped config (``available_configs()``);
+    ``config``: a :class:`HandConfig`, a mapping in the YAML layout or a YAML path (default: the
+    shipped one); ``calibration``: a :class:`HandCalibration` for this model (default: the
+    template calibration of our synthetic average hand). The operator's hand side is the
+    calibration's ``human_side``. Overrides of the config's weights: ``a_align``, ``a_couple``,
+    ``a_smooth``, ``max_iter``.
+    """
+
+    def __init__(
+        self,
+        hand_model_name: str,
+        config: HandConfig | Mapping[str, Any] | str | Path | None = None,
+        calibration: HandCalibration | None = None,
+        *,
+        a_align: float | None = None,
+        a_couple: float | None = None,
+        a_smooth: float | None = None,
+        max_iter: int | None = None,
+    ) -> None:
+        if config is None:
+            cfg = load_hand_config(hand_model_name)
+        elif isinstance(config, HandConfig):
+            cfg = config
+        elif isinstance(config, Mapping):
+            cfg = parse_hand_config(config)
+        else:
+            cfg = load_hand_config(config)
+        if cfg.model != hand_model_name:
+            raise TeledexError(f"retargeting config {cfg.source or '<given>'} is for {cfg.model!r}, not {hand_model_name!r}")
+        self.config = cfg
+        self.model_name = hand_model_name
+        self.kin = HandKinematics(hand_model_name, cfg.all_frames())
+        self.actuated = self.kin.actuated
+        self.lower = self.kin.lower.copy()
+        self.upper = self.kin.upper.copy()
+        calib = calibration if calibration is not None else template_calibration(hand_model_name, cfg)
+        if calib.hand_model != hand_model_name:
+            raise TeledexError(f"calibration is for hand model {calib.hand_model!r}, not {hand_model_name!r}")
+        if {f: list(c) for f, c in calib.chains.items()} != {f: list(c) for f, c in cfg.chains.items()}:
+            raise TeledexError(f"calibration keypoint chains do not match the {hand_model_name} configuration")
+        self.calibration = calib
+        self.human_side = calib.human_side
+        self.a_align = cfg.a_align if a_align is None else float(a_align)
+        self.a_couple = cfg.a_couple if a_couple is None else float(a_couple)
+        self.a_smooth = cfg.a_smooth if a_smooth is None else float(a_smooth)
+        self.sigma, self.tau = cfg.sigma, cfg.tau
+        # keypoints (21, 3) human canonical -> targets (K, 3) robot base: T = Lk @ p @ W^T + Dk
+        lmat, dmat = calib.matrices()
+        rows = cfg.keypoint_indices()
+        self._Lk = np.ascontiguousarray(lmat[rows])
+        self._Dk = np.ascontiguousarray(dmat[rows])
+        self._Wt = np.ascontiguousarray(cfg.to_robot(self.human_side).T)
+        self._sqrt_w = np.sqrt(cfg.weights_array())
+        tips = {f: rows.index(TIP_INDICES[i]) for i, f in enumerate(FINGERS)}
+        self.coupling = CouplingIndex(thumb=tips["thumb"], fingers=tuple(tips[f] for f in COUPLED_FINGERS))
+        self._tip_rows = [tips["thumb"], *self.coupling.fingers]
+        self._rho_min, self._rho_max = calib.rho_arrays()
+        self._inv_range = 1.0 / (self._rho_max - self._rho_min)
+        s = cfg.solver
+        self.solver = GaussNewtonQP(
+            self.kin,
+            self.coupling,
+            max_iter=int(max_iter if max_iter is not None else s.get("max_iter", 4)),
+            tol_rad=s.get("tol_rad", 1e-3),
+            damping=s.get("damping", 1e-9),
+            trust_rad=s.get("trust_rad", 0.6),
+            qp_eps_abs=s.get("qp_eps_abs", 1e-9),
+        )
+        g = cfg.guard
+        self.guard = KeypointGuard(
+            min_confidence=g.get("min_confidence", 0.5),
+            fade_frames=int(g.get("fade_frames", 5)),
+            initial=calib.static_keypoints,
+        )
+        self.theta0 = cfg.theta0_array(self.kin)
+        # buffers
+        self._tmp21 = np.zeros((NUM_KEYPOINTS, 3))
+        self._tk = np.zeros((len(rows), 3))
+        self._targets = np.zeros((len(rows), 3))
+        self._dist = np.zeros(len(COUPLED_FINGERS))
+        self._beta = np.zeros(len(COUPLED_FINGERS))
+        self._sqrt_beta = np.zeros(len(COUPLED_FINGERS))
+        self._r_human = np.zeros((len(COUPLED_FINGERS), 3))
+        self._q = np.zeros(self.kin.n)
+        self.last_info = RetargetInfo()
+        self.frames_solved = 0
+        self.frames_held = 0
+        self.reset()
+
+    # -- state -----------------------------------------------------------------------------------
+    def reset(self, q_rad: np.ndarray | None = None) -> None:
+        """Start over from ``q_rad`` (default: the calibration pose theta0); forget held keypoints."""
+        self._q[:] = self.theta0 if q_rad is None else self.kin.clip(np.asarray(q_rad, dtype=np.float64))
+        self.guard.reset()
+        self.solver.reset()
+        self.last_info = RetargetInfo()
+
+    @property
+    def q(self) -> np.ndarray:
+        """The last output (actuated joints, rad; a copy)."""
+        return self._q.copy()
+
+    @property
+    def targets(self) -> np.ndarray:
+        """The calibrated operator keypoints (K, 3) of the last solved frame, robot base frame (m)."""
+        return self._targets.copy()
+
+    @property
+    def target_frames(self) -> tuple[str, ...]:
+        return self.kin.frames
+
+    # -- one frame ---------------------------------------------------------------------------------
+    def targets_for(self, kp_clean: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Calibrated targets (K, 3) in the robot base frame for clean canonical keypoints (21, 3)."""
+        o = self._targets if out is None else out
+        np.dot(self._Lk, kp_clean, out=self._tk)
+        np.dot(self._tk, self._Wt, out=o)
+        o += self._Dk
+        return o
+
+    def step(
+        self, keypoints_wrist: np.ndarray, confidence: float | np.ndarray | None = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Joint angles (rad, ``self.actuated`` order) for operator keypoints (21, 3) m.
+
+        ``keypoints_wrist``: MediaPipe order, canonical wrist frame of the operator's hand
+        (``calibration.human_side``); NaN allowed. ``confidence``: scalar or (21,), compared with
+        the configured ``guard.min_confidence``. Returns a new array (or fills ``out``). Raises
+        :class:`RetargetInfeasible` (with the QP status) if the solver fails; the state is kept.
+        """
+        t0 = time.perf_counter()
+        clean, kstatus = self.guard.update(keypoints_wrist, confidence)
+        info = self.last_info
+        if clean is None or kstatus == "held":
+            self.frames_held += 1
+            info.status, info.keypoint_status, info.iterations = "held", kstatus, 0
+            info.solve_time_s = time.perf_counter() - t0
+            return self._emit(out)
+        targets = self.targets_for(clean)
+        # coupling weights from the operator's own (uncalibrated) thumb-fingertip distances
+        d = self._dist
+        tips = clean[list(TIP_INDICES)]
+        np.subtract(tips[1:], tips[0], out=self._r_human)
+        np.sqrt(np.einsum("ij,ij->i", self._r_human, self._r_human), out=d)
+        rho = 1.0 - (d - self._rho_min) * self._inv_range
+        pinch_beta(rho, self.sigma, self.tau, out=self._beta)
+        np.sqrt(self._beta, out=self._sqrt_beta)
+        t_tips = targets[self._tip_rows]
+        np.subtract(t_tips[1:], t_tips[0], out=self._r_human)
+        self._r_human *= (1.0 - self._beta)[:, None]
+        q = self.solver.solve(
+            self._q, self._q, targets, self._sqrt_w, self._r_human, self._sqrt_beta,
+            self.a_align, self.a_couple, self.a_smooth,
+        )  # fmt: skip
+        self._q[:] = q
+        self.frames_solved += 1
+        si = self.solver.info
+        info.status, info.keypoint_status = si.status, kstatus
+        info.iterations, info.qp_status, info.qp_iterations = si.iterations, si.qp_status, si.qp_iterations
+        info.l_align, info.l_couple, info.l_smooth, info.cost = si.l_align, si.l_couple, si.l_smooth, si.cost
+        info.beta = tuple(float(b) for b in self._beta)
+        info.solve_time_s = time.perf_counter() - t0
+        return self._emit(out)
+
+    def _emit(self, out: np.ndarray | None) -> np.ndarray:
+        if out is None:
+            return self._q.copy()
+        out[:] = self._q
+        return out
+
+    # -- evaluation helpers (benchmarks, tests) ------------------------------------------------------
+    def solve_alignment(self, targets_m: np.ndarray, q_init: np.ndarray | None = None, max_iter: int = 100, tol_rad: float = 1e-7) -> np.ndarray:
+        """The optimum of the alignment cost alone for ``targets_m`` (K, 3), solved to convergence.
+
+        No coupling, no smoothness, no iteration cap worth the name; does not touch the
+        retargeter's state (its own solver object).
+        """
+        if not hasattr(self, "_align_solver"):
+            self._align_solver = GaussNewtonQP(self.kin, self.coupling, max_iter=max_iter, tol_rad=tol_rad, damping=1e-12, trust_rad=0.5)
+        q0 = self.theta0 if q_init is None else q_init
+        zeros = np.zeros(len(COUPLED_FINGERS))
+        q = self._align_solver.solve(
+            q0, q0, targets_m, self._sqrt_w, np.zeros((len(COUPLED_FINGERS), 3)), zeros, 1.0, 0.0, 0.0,
+            max_iter=max_iter, tol_rad=tol_rad,
+        )  # fmt: skip
+        return q.copy()
+
+    def tip_positions(self, q_rad: np.ndarray) -> np.ndarray:
+        """Robot fingertip positions (5, 3) m (thumb..pinky) at ``q_rad``."""
+        return self.kin.positions(np.asarray(q_rad, dtype=np.float64))[self._tip_rows].copy()
+
+    @property
+    def tip_rows(self) -> list[int]:
+        return list(self._tip_rows)
