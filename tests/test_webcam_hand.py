@@ -146,7 +146,10 @@ def test_sim_source_end_to_end_and_timeout() -> None:
         assert it.keypoints is not None and it.keypoints.shape == (21, 3)
         assert np.all(np.isfinite(it.keypoints))
         assert it.wrist_pose is not None and it.wrist_pose.shape == (4, 4)
-        dev.source.read = lambda: (time.sleep(0.02), None)[1]  # type: ignore[method-assign]
+        def no_frame() -> None:
+            time.sleep(0.02)
+
+        dev.source.read = no_frame  # type: ignore[method-assign]
         time.sleep(0.4)
         with pytest.raises(DeviceTimeout, match="no camera frame"):
             dev.read()

@@ -1,0 +1,232 @@
+"""Hybrid control: retargeted hand + clutched Cartesian arm, the scheduler, presets, end to end in sim."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teledex.cli.app import run
+from teledex.hardware import registry
+from teledex.hardware.devices.vr_openxr import hand_keypoints, parse_packet
+from teledex.hardware.devices.vr_openxr_sim import encode_packet
+from teledex.hardware.errors import PresetError, RetargetInfeasible
+from teledex.hardware.rig import Rig
+from teledex.hardware.roles import Intent
+from teledex.hardware.sim.keypoint_clips import load_keypoint_clip
+from teledex.presets import load_preset
+from teledex.retarget.strategy import HybridStrategy, JointMapStrategy, make_strategy
+from teledex.teleop import TeleopSession
+
+READY = np.array([0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def clip():  # type: ignore[no-untyped-def]
+    return load_keypoint_clip("openxr_hand_right")
+
+
+def _features(name: str, overrides: list[str] | None = None):  # type: ignore[no-untyped-def]
+    loaded = load_preset(name, overrides or [])
+    p = loaded.preset
+    return p, registry.build(p.arm, "arm").features, registry.build(p.hand, "hand").features
+
+
+def _strategy(overrides: list[str] | None = None, name: str = "piper_o6_vr") -> HybridStrategy:
+    p, arm, hand = _features(name, overrides)
+    s = make_strategy(p, arm, hand, None)
+    assert isinstance(s, HybridStrategy)
+    return s
+
+
+_SEQ = [0]
+
+
+def _intent(clip, t_s: float, clutch: bool | None = None, wrist_dx_m: float = 0.0, tracked: bool = True) -> Intent:  # type: ignore[no-untyped-def]
+    fr = clip.sample(t_s)
+    if not tracked:
+        fr["active"] = False
+    hk = hand_keypoints(parse_packet(encode_packet(fr, "right")).hands["right"])
+    pose = None if hk.wrist_pose is None else hk.wrist_pose.copy()
+    if pose is not None:
+        pose[0, 3] += wrist_dx_m
+    c = bool(fr["grip"][1] > 0.5) if clutch is None else clutch
+    _SEQ[0] += 1
+    return Intent(t_capture_ns=0, source="vr", keypoints=hk.keypoints, wrist_pose=pose,
+                  buttons={"clutch": c, "tracked": hk.tracked}, seq=_SEQ[0], confidence=hk.confidence)
+
+
+def _measured(s: HybridStrategy, q_arm: np.ndarray) -> dict[str, np.ndarray]:
+    return {"arm": q_arm, "hand": np.zeros(len(s._hand_idx))}
+
+
+def test_scheduler_picks_the_strategy_from_the_mode() -> None:
+    p, arm, hand = _features("piper_o6")
+    glove = registry.build(p.operator.hand, "glove")
+    assert isinstance(make_strategy(p, arm, hand, glove.channel_names), JointMapStrategy)
+    s = _strategy()
+    assert s.name == "hybrid" and s.hand_model == "linkerhand_o6_right"
+    s10 = _strategy(name="piper_l10_vr")
+    assert s10.hand_model == "linkerhand_l10_right" and len(s10._hand_idx) == 10
+
+
+def test_preset_checks_for_hybrid() -> None:
+    with pytest.raises(PresetError, match="hand-tracking operator"):
+        load_preset("piper_o6", ["control.mode=hybrid", "operator.arm=null"])
+    with pytest.raises(PresetError, match="remove operator.arm"):
+        load_preset("piper_o6_vr", ["operator.arm={type: piper_leader, bus: {channel: can2}}"])
+    with pytest.raises(PresetError, match="use mode hybrid"):
+        load_preset("piper_o6_vr", ["control.mode=joint_map"])
+    with pytest.raises(PresetError, match="workspace_max_m"):
+        load_preset("piper_o6_vr", ["hybrid.workspace_max_m=[0.5, 0.5, -0.1]"])
+    p, arm, hand = _features("piper_o6_vr", ["hybrid.ready_pose=[0, 1]"])
+    with pytest.raises(PresetError, match="ready_pose"):
+        make_strategy(p, arm, hand, None)
+    p, arm, hand = _features("piper_o6_vr", ["hybrid.ee_frame=nowhere"])
+    with pytest.raises(PresetError, match="nowhere"):
+        make_strategy(p, arm, hand, None)
+
+
+def test_homes_to_the_ready_pose_first_ignoring_the_clutch(clip) -> None:  # type: ignore[no-untyped-def]
+    s = _strategy()
+    q = np.zeros(7)
+    step = 0.8 / 100.0
+    prev = q.copy()
+    ticks = 0
+    for _ in range(400):
+        ticks += 1
+        out = s.step({"hand": _intent(clip, 2.0, clutch=True)}, _measured(s, q))
+        assert np.all(np.abs(out["arm"] - prev) <= step + 1e-12)
+        prev = out["arm"]
+        q = out["arm"].copy()  # a perfect arm
+        if not s.homing:
+            break
+        assert not s.arm_ctrl.engaged
+    assert not s.homing and ticks < 200
+    np.testing.assert_allclose(q, READY, atol=1e-9)
+    s.step({"hand": _intent(clip, 2.0, clutch=True)}, _measured(s, q))
+    assert s.arm_ctrl.engaged  # now the clutch counts
+
+
+def _ready_strategy(clip, **kw: object) -> tuple[HybridStrategy, np.ndarray]:  # type: ignore[no-untyped-def]
+    s = _strategy(["hybrid.ready_pose=[]"])
+    q = READY.copy()
+    s.step({"hand": _intent(clip, 2.0, clutch=False)}, _measured(s, q))
+    return s, q
+
+
+def test_engaged_arm_follows_the_wrist_and_the_clutch_is_held_between_intents(clip) -> None:  # type: ignore[no-untyped-def]
+    s, q = _ready_strategy(clip)
+    ee0 = s.arm_ctrl.fk(q[:6])
+    it0 = _intent(clip, 2.0, clutch=True)
+    s.step({"hand": it0}, _measured(s, q))
+    assert s.arm_ctrl.engaged
+    moved = _intent(clip, 2.0, clutch=True, wrist_dx_m=0.05)
+    for k in range(120):
+        # a 72 Hz headset in a 100 Hz loop: some ticks have no new intent
+        out = s.step({"hand": moved if k % 3 else None}, _measured(s, q))
+        q = out["arm"]
+        assert s.arm_ctrl.engaged
+    ee = s.arm_ctrl.fk(q[:6])
+    dp = ee[:3, 3] - ee0[:3, 3]
+    np.testing.assert_allclose(dp, [0.05, 0.0, 0.0], atol=2e-3)
+    assert q[6] == READY[6]  # the gripper is not the IK's business: held
+    # release: the arm holds even though the wrist moves on
+    for _ in range(20):
+        out = s.step({"hand": _intent(clip, 2.0, clutch=False, wrist_dx_m=0.15)}, _measured(s, q))
+    assert not s.arm_ctrl.engaged
+    np.testing.assert_allclose(out["arm"], q, atol=1e-12)
+    assert s.counters["engages"] == 1
+
+
+def test_losing_tracking_releases_the_clutch_and_holds_the_hand(clip) -> None:  # type: ignore[no-untyped-def]
+    s, q = _ready_strategy(clip)
+    out = s.step({"hand": _intent(clip, 4.5, clutch=True)}, _measured(s, q))  # the grasp pose
+    hand_before = out["hand"].copy()
+    assert s.arm_ctrl.engaged
+    out = s.step({"hand": _intent(clip, 4.5, clutch=True, tracked=False)}, _measured(s, q))
+    assert not s.arm_ctrl.engaged and s.counters["untracked"] == 1
+    np.testing.assert_array_equal(out["hand"], hand_before)
+    out = s.step({"hand": _intent(clip, 4.5, clutch=True, wrist_dx_m=0.2)}, _measured(s, q))
+    assert s.arm_ctrl.engaged  # re-anchored at the new pose: no jump
+    np.testing.assert_allclose(out["arm"], q, atol=1e-6)
+
+
+def test_hand_targets_are_in_driver_order_and_within_limits(clip) -> None:  # type: ignore[no-untyped-def]
+    p, arm, hand = _features("piper_o6_vr", ["hybrid.ready_pose=[]"])
+    s = make_strategy(p, arm, hand, None)
+    assert isinstance(s, HybridStrategy)
+    q = READY.copy()
+    names = list(hand.names)
+    res = {}
+    for label, t in (("static", 16.0), ("fist", 21.8), ("pinch_index", 23.9)):
+        for _ in range(8):
+            out = s.step({"hand": _intent(clip, t)}, _measured(s, q))
+        res[label] = out["hand"]
+        assert out["hand"].shape == (hand.dof,)
+        assert np.all(out["hand"] >= hand.lower - 1e-9) and np.all(out["hand"] <= hand.upper + 1e-9)
+    i = names.index("index_mcp_pitch")
+    r = names.index("ring_mcp_pitch")
+    assert res["static"][i] < 0.3 and res["fist"][i] > 1.2
+    assert res["pinch_index"][i] > res["pinch_index"][r] + 0.3  # the index bends to meet the thumb
+
+
+def test_left_operator_drives_the_right_robot_hand(clip) -> None:  # type: ignore[no-untyped-def]
+    left = load_keypoint_clip("openxr_hand_left")
+    s = _strategy(["operator.hand.side=left", "operator.hand.sim_clip=openxr_hand_left", "hybrid.ready_pose=[]"])
+    assert s.hand_calibration.human_side == "left"
+    q = READY.copy()
+    fr = left.sample(21.8)
+    hk = hand_keypoints(parse_packet(encode_packet(fr, "left")).hands["left"])
+    it = Intent(0, "vr", keypoints=hk.keypoints, wrist_pose=hk.wrist_pose, buttons={"clutch": False, "tracked": True})
+    for _ in range(8):
+        out = s.step({"hand": it}, _measured(s, q))
+    assert np.mean(out["hand"][2:]) > 1.2  # the fist comes through the mirror
+
+
+def test_infeasible_frames_are_held_then_raise(clip) -> None:  # type: ignore[no-untyped-def]
+    s = _strategy(["hybrid.ready_pose=[]", "hybrid.max_failed_frames=3"])
+    q = READY.copy()
+    out = s.step({"hand": _intent(clip, 4.5, clutch=False)}, _measured(s, q))
+    held = out["hand"].copy()
+
+    def boom(*a: object, **k: object) -> np.ndarray:
+        raise RetargetInfeasible("test", status="PROXQP_PRIMAL_INFEASIBLE")
+
+    s.hand_rt.step = boom  # type: ignore[method-assign]
+    for _ in range(3):
+        out = s.step({"hand": _intent(clip, 21.8)}, _measured(s, q))
+        np.testing.assert_array_equal(out["hand"], held)
+    with pytest.raises(RetargetInfeasible, match="4 frames in a row") as ei:
+        s.step({"hand": _intent(clip, 21.8)}, _measured(s, q))
+    assert ei.value.status == "PROXQP_PRIMAL_INFEASIBLE" and s.counters["hand_infeasible"] == 4
+
+
+def test_end_to_end_in_sim_the_arm_follows_the_headset() -> None:
+    loaded = load_preset("piper_o6_vr")
+    with Rig(loaded, sim=True, physics="kinematic") as rig:
+        strat = make_strategy(loaded.preset, rig.arm.features, rig.hand.features, None, calibration=rig.calibration)
+        assert isinstance(strat, HybridStrategy)
+        vsim = rig.backend.by_source["vr"]  # type: ignore[union-attr]
+        vsim.cue("teleop")  # the reach: clutch held, the wrist moves forward and down
+        session = TeleopSession(rig, strat, loaded.preset.control.rate_hz)
+        anchor = None
+        last = None
+        for _ in range(400):
+            session.loop.wait()
+            res = session.tick()
+            it = res.intents.get("hand")
+            if strat.arm_ctrl.engaged and anchor is None and it is not None:
+                anchor = (it.wrist_pose.copy(), strat.arm_ctrl.fk(strat.arm_ctrl.q_cmd))  # type: ignore[union-attr]
+            if anchor is not None and it is not None:
+                last = (it.wrist_pose.copy(), strat.arm_ctrl.fk(strat.arm_ctrl.q_cmd))  # type: ignore[union-attr]
+        assert anchor is not None and last is not None, strat.counters
+        d_op = last[0][:3, 3] - anchor[0][:3, 3]
+        d_ee = last[1][:3, 3] - anchor[1][:3, 3]
+        assert np.linalg.norm(d_op) > 0.02  # the operator did move
+        np.testing.assert_allclose(d_ee, d_op, atol=0.01)
+        s = session.summary()
+        assert s.frames["operator.hand"] > 200 and strat.counters["hand_solved"] > 200
+
+
+def test_cli_teleop_vr_preset_runs() -> None:
+    assert run(["teleop", "--preset", "piper_l10_vr", "--sim", "--duration", "1.5", "--physics", "kinematic"]) == 0
