@@ -128,6 +128,8 @@ class VrOpenXRConfig:
         f.range("timeout_s", self.timeout_s, 0.005, 10.0)
         f.range("clutch_threshold", self.clutch_threshold, 0.01, 1.0)
         f.range("sim_rate_hz", self.sim_rate_hz, 10.0, 240.0)
+        if self.sim_clip is not None:
+            _check_keypoint_clip(f, "sim_clip", self.sim_clip)
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,8 @@ class WebcamHandConfig:
     source: Literal["camera", "sim"] = "camera"  # sim: replay sim_clip as detections (no camera, no MediaPipe)
 
     def check(self, f: _Ctx) -> None:
+        if self.sim_clip is not None:
+            _check_keypoint_clip(f, "sim_clip", self.sim_clip)
         f.range("camera_index", self.camera_index, 0, 63)
         f.range("width", self.width, 16, 3840)
         f.range("height", self.height, 16, 2160)
@@ -395,6 +399,16 @@ class Preset:
                 f.fail("operator", "joint_map mode needs operator.arm and/or operator.hand")
             if self.operator.hand is not None and not self.mapping.hand:
                 f.fail("mapping.hand", "a glove operator needs a channel map (robot joint -> glove channel)")
+
+
+def _check_keypoint_clip(f: _Ctx, key: str, name: str) -> None:
+    """A simulated hand-tracking operator's clip: a shipped keypoint clip or an existing .npz path."""
+    from pathlib import Path
+
+    from teledex.hardware.sim.keypoint_clips import CLIP_NAMES
+
+    if name not in CLIP_NAMES and not (name.endswith(".npz") and Path(name).is_file()):
+        f.fail(key, f"no shipped keypoint clip {name!r} and no such .npz file", list(CLIP_NAMES))
 
 
 def _check_clip(f: _Ctx, key: str, name: str) -> None:
