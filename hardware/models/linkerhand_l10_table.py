@@ -63,11 +63,12 @@ DIP_MULT = 0.59
 # -- our estimates (left hand, m / rad) ---------------------------------------------------------
 PALM_SIZE_M: Vec3 = (0.030, 0.086, 0.100)
 PALM_CENTRE_M: Vec3 = (-0.002, 0.001, 0.050)
-THUMB_ROLL_XYZ: Vec3 = (0.012, -0.020, 0.028)
+THUMB_ROLL_XYZ: Vec3 = (0.006, -0.020, 0.028)
 THUMB_YAW_XYZ: Vec3 = (0.0, -0.006, 0.004)
 #: Direction of the thumb (metacarpal) at zero angles, in the yaw link frame: out to -y, up
-#: along +z and a little toward the palm side.
-THUMB_DIR: Vec3 = (0.25, -0.75, 0.61)
+#: along +z and a little behind the palm plane (a human hand's relaxed thumb; yaw brings it
+#: in front of the palm).
+THUMB_DIR: Vec3 = (-0.2, -0.75, 0.62)
 #: Direction the thumb flexes toward at zero yaw (palm side, across the palm).
 THUMB_FLEX_TOWARD: Vec3 = (1.0, 0.35, 0.0)
 THUMB_METACARPAL_M = 0.016

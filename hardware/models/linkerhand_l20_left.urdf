@@ -41,17 +41,17 @@
   </link>
   <link name="thumb_metacarpal">
     <inertial>
-      <origin xyz="0.00135074311 -0.00720396327 0.00522287337" rpy="0 0 0"/>
+      <origin xyz="-0.00223949897 -0.00671849692 0.00555395746" rpy="0 0 0"/>
       <mass value="0.012"/>
-      <inertia ixx="5.93550556e-07" ixy="6.39703674e-09" ixz="-4.63785164e-09" iyy="5.60632471e-07" iyz="2.47352087e-08" izz="5.76816974e-07"/>
+      <inertia ixx="5.91452868e-07" ixy="-9.89139588e-09" ixz="8.17688726e-09" iyy="5.65075812e-07" iyz="2.45306618e-08" izz="5.7447132e-07"/>
     </inertial>
     <visual>
-      <origin xyz="0.00135074311 -0.00720396327 0.00522287337" rpy="-0.150651786 0.943488135 -1.57079633"/>
+      <origin xyz="-0.00223949897 -0.00671849692 0.00555395746" rpy="0.251475396 0.880005399 -1.57079633"/>
       <geometry><cylinder radius="0.0095" length="0.018"/></geometry>
       <material name="mat0"/>
     </visual>
     <collision>
-      <origin xyz="0.00135074311 -0.00720396327 0.00522287337" rpy="-0.150651786 0.943488135 -1.57079633"/>
+      <origin xyz="-0.00223949897 -0.00671849692 0.00555395746" rpy="0.251475396 0.880005399 -1.57079633"/>
       <geometry><cylinder radius="0.0095" length="0.018"/></geometry>
     </collision>
   </link>
@@ -397,7 +397,7 @@
   <joint name="thumb_abd" type="revolute">
     <parent link="base"/>
     <child link="thumb_abd_link"/>
-    <origin xyz="0.014 -0.018 0.026" rpy="0 0 0"/>
+    <origin xyz="0.006 -0.018 0.026" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.297" upper="0.683" effort="1" velocity="3"/>
   </joint>
@@ -411,7 +411,7 @@
   <joint name="thumb_cmc_pitch" type="revolute">
     <parent link="thumb_metacarpal"/>
     <child link="thumb_proximal"/>
-    <origin xyz="0.00270148623 -0.0144079265 0.0104457467" rpy="0.947050376 -0.113537301 0.266691743"/>
+    <origin xyz="-0.00447899795 -0.0134369938 0.0111079149" rpy="0.836768513 -0.399542527 0.0157721479"/>
     <axis xyz="0 1 0"/>
     <limit lower="0" upper="0.87" effort="1" velocity="3"/>
   </joint>

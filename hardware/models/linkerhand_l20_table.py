@@ -62,9 +62,9 @@ DIP_MULT = 1.06399
 # -- our estimates (left hand, m / rad) ---------------------------------------------------------
 PALM_SIZE_M: Vec3 = (0.032, 0.088, 0.102)
 PALM_CENTRE_M: Vec3 = (-0.002, 0.001, 0.051)
-THUMB_ABD_XYZ: Vec3 = (0.014, -0.018, 0.026)
+THUMB_ABD_XYZ: Vec3 = (0.006, -0.018, 0.026)
 THUMB_YAW_XYZ: Vec3 = (0.0, -0.008, 0.004)
-THUMB_DIR: Vec3 = (0.15, -0.80, 0.58)
+THUMB_DIR: Vec3 = (-0.25, -0.75, 0.62)
 THUMB_FLEX_TOWARD: Vec3 = (1.0, 0.45, 0.0)
 THUMB_METACARPAL_M = 0.018
 THUMB_SEGMENTS_M: tuple[float, float, float] = (0.042, 0.030, 0.026)
