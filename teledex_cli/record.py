@@ -209,6 +209,7 @@ def run_record(
     console: Console,
     operator_grace_s: float = 2.0,
     interactive: bool | None = None,
+    assembly: str = "nearest",
 ) -> SessionResult:
     """Load, check, connect, record; returns the session result (errors are raised)."""
     from teledex.hardware.errors import PresetError
@@ -222,6 +223,8 @@ def run_record(
         raise PresetError("--episodes", "", f"must be >= 1, got {episodes}")
     if episode_time_s <= 0 or reset_time_s < 0:
         raise PresetError("--episode-time-s", "", "episode time must be > 0 and reset time >= 0")
+    if assembly not in ("nearest", "min_spread"):
+        raise PresetError("--sync-assembly", "", f"{assembly!r} is not allowed", ["nearest", "min_spread"])
     loaded = load_preset(preset, overrides)
     if sim_faults:
         if not sim:
@@ -245,6 +248,7 @@ def run_record(
         episode_time_s=episode_time_s,
         reset_time_s=reset_time_s,
         operator_grace_s=operator_grace_s,
+        assembly=assembly,  # type: ignore[arg-type]
     )
     commands: queue.Queue[Any] = queue.Queue()
     tty = console.is_terminal if interactive is None else interactive
@@ -363,12 +367,18 @@ def register(app: typer.Typer) -> None:
         operator_grace_s: float = typer.Option(
             2.0, "--operator-grace-s", help="How long an operator device may go silent (robot holds) before the run stops."
         ),
+        sync_assembly: str = typer.Option(
+            "nearest",
+            "--sync-assembly",
+            help="Frame assembly: 'nearest' sample per source to the camera exposure, or 'min_spread' "
+            "(the sample just before or after it, whichever combination has the smallest stamp spread).",
+        ),
         physics: str = typer.Option("pybullet", "--physics", hidden=True, help="sim plant: pybullet | kinematic"),
     ) -> None:
         """Teleoperate and record synchronized episodes (telemetry, video, sync report per frame)."""
         console = Console()
         run_record(
             preset, set_, sim, task, episodes, episode_time_s, reset_time_s, out, resume, sim_faults, physics,
-            console, operator_grace_s,
+            console, operator_grace_s, assembly=sync_assembly,
         )
         sys.stdout.flush()

@@ -28,6 +28,7 @@ from __future__ import annotations
 import ctypes
 import math
 import multiprocessing as mp
+import os
 import random
 import threading
 import time
@@ -113,6 +114,15 @@ def apply_snapshot(world: Any, joints: Mapping[str, float], objects: Mapping[str
 def _camera_main(cfg: dict[str, Any], ring: Any, req: Any, res: Any) -> None:
     """Child process: build the world, then render every snapshot received on ``req``."""
     w, h, view = int(cfg["width"]), int(cfg["height"]), str(cfg["view"])
+    if cfg.get("nice"):
+        # the control loop goes first; a render that falls behind shows as skipped exposures
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except (AttributeError, OSError):
+            try:
+                os.nice(int(cfg["nice"]))
+            except OSError:
+                pass
     try:
         from teledex.hardware.sim.world import SimWorld
 
@@ -159,6 +169,9 @@ class SimCamera(DeviceBase):
     world (the same as the main one). ``faults``: ``SimFault`` records of source ``camera``,
     timed by ``fault_clock`` (``teledex.hardware.sim.faults.FaultClock``). ``timeout_s``: the
     largest frame age ``read_latest`` accepts once frames flowed (then DeviceTimeout).
+    ``nice``: run the renderer at idle priority (Linux ``SCHED_IDLE``, else this niceness
+    increment; 0 = normal): on a small machine the control loop and the drivers must win the
+    CPU; a renderer that falls behind shows as skipped exposures, never as stale stamps.
 
     Counters (``stats()``): ``exposures``, ``dropped_busy`` (renderer still busy),
     ``rendered``, ``frames`` (delivered), ``dropped_fault``, ``stalled``, ``gaps_seen``.
@@ -183,6 +196,7 @@ class SimCamera(DeviceBase):
         timeout_s: float = 1.0,
         start_timeout_s: float = 30.0,
         mp_context: str = "spawn",
+        nice: int = 10,
     ) -> None:
         super().__init__(name)
         if width <= 0 or height <= 0 or fps <= 0:
@@ -205,6 +219,7 @@ class SimCamera(DeviceBase):
         self.timeout_s = float(timeout_s)
         self.start_timeout_s = float(start_timeout_s)
         self.mp_context = mp_context
+        self.nice = int(nice)
         self._rng = random.Random(seed)
         self._intr = projection_intrinsics(view, self.width, self.height)
         self._cond = threading.Condition()
@@ -263,6 +278,7 @@ class SimCamera(DeviceBase):
             "scene": self.scene,
             "hand_model": self.hand_model,
             "physics_hz": self.physics_hz,
+            "nice": self.nice,
         }
         self._proc = ctx.Process(
             target=_camera_main, name=f"teledex-simcam-{self.name}", args=(cfg, ring, req_rx, res_tx), daemon=True
