@@ -227,17 +227,17 @@
   </link>
   <link name="thumb_metacarpal">
     <inertial>
-      <origin xyz="0.00200290632 0.00600871897 0.00488709143" rpy="0 0 0"/>
+      <origin xyz="-0.0016105841 0.00603969039 0.00499281072" rpy="0 0 0"/>
       <mass value="0.012"/>
-      <inertia ixx="5.27674556e-07" ixy="2.77366864e-09" ixz="2.25591716e-09" iyy="5.35071006e-07" iyz="6.76775148e-09" izz="5.32254438e-07"/>
+      <inertia ixx="5.27347832e-07" ixy="-2.24186848e-09" ixz="-1.85327794e-09" iyy="5.35157007e-07" iyz="6.94979228e-09" izz="5.32495162e-07"/>
     </inertial>
     <visual>
-      <origin xyz="0.00200290632 0.00600871897 0.00488709143" rpy="0.253055478 0.887978016 1.57079633"/>
+      <origin xyz="-0.0016105841 0.00603969039 0.00499281072" rpy="-0.202708402 0.880005399 1.57079633"/>
       <geometry><cylinder radius="0.0095" length="0.016"/></geometry>
       <material name="mat2"/>
     </visual>
     <collision>
-      <origin xyz="0.00200290632 0.00600871897 0.00488709143" rpy="0.253055478 0.887978016 1.57079633"/>
+      <origin xyz="-0.0016105841 0.00603969039 0.00499281072" rpy="-0.202708402 0.880005399 1.57079633"/>
       <geometry><cylinder radius="0.0095" length="0.016"/></geometry>
     </collision>
   </link>
@@ -639,7 +639,7 @@
   <joint name="thumb_cmc_roll" type="revolute">
     <parent link="base"/>
     <child link="thumb_roll_link"/>
-    <origin xyz="0.012 0.02 0.028" rpy="0 0 0"/>
+    <origin xyz="0.006 0.02 0.028" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
     <limit lower="-0.52" upper="1.01" effort="1" velocity="3"/>
   </joint>
@@ -653,7 +653,7 @@
   <joint name="thumb_cmc_pitch" type="revolute">
     <parent link="thumb_metacarpal"/>
     <child link="thumb_proximal"/>
-    <origin xyz="0.00400581265 0.0120174379 0.00977418286" rpy="-0.91359649 -0.00721841829 -0.327320381"/>
+    <origin xyz="-0.00322116821 0.0120793808 0.00998562144" rpy="-0.856094855 -0.310252164 0.0016323778"/>
     <axis xyz="0 1 0"/>
     <limit lower="0" upper="0.75" effort="1" velocity="3"/>
   </joint>
