@@ -23,7 +23,7 @@ def register(app: typer.Typer) -> None:
         """Name, arm, hand, operator devices, cameras and control mode of every shipped preset."""
         table = Table(title="teledex presets")
         for col in ("name", "arm", "hand", "operator", "cameras", "mode"):
-            table.add_column(col)
+            table.add_column(col, no_wrap=col in ("name", "arm", "operator"))
         for name in shipped_presets():
             p = load_preset(name).preset
             ops = [o.type for o in (p.operator.arm, p.operator.hand) if o is not None]
@@ -32,7 +32,10 @@ def register(app: typer.Typer) -> None:
                 name, p.arm.type, hand, ", ".join(ops) or "-", _cameras(p),
                 f"{p.control.mode} @ {p.control.rate_hz:g} Hz",
             )
-        Console().print(table)
+        console = Console()
+        if not console.is_terminal:
+            console.width = max(console.width, 120)
+        console.print(table)
 
     @presets_app.command("show")
     def show_cmd(

@@ -103,7 +103,8 @@ def run_teleop(
         with Rig(loaded, sim=sim, physics=physics) as rig:
             glove = rig.operators.get("hand")
             strategy = make_strategy(
-                p, rig.arm.features, rig.hand.features, getattr(glove, "channel_names", None), loaded.source
+                p, rig.arm.features, rig.hand.features, getattr(glove, "channel_names", None), loaded.source,
+                calibration=rig.calibration,
             )
             session = TeleopSession(rig, strategy, p.control.rate_hz)
             tty = console.is_terminal

@@ -23,7 +23,9 @@ from teledex.teleop import TeleopSession, TickResult
 def _session(rig: Rig) -> TeleopSession:
     p = rig.loaded.preset
     glove = rig.operators.get("hand")
-    strat = make_strategy(p, rig.arm.features, rig.hand.features, getattr(glove, "channel_names", None))
+    strat = make_strategy(
+        p, rig.arm.features, rig.hand.features, getattr(glove, "channel_names", None), calibration=rig.calibration
+    )
     return TeleopSession(rig, strat, p.control.rate_hz)
 
 
