@@ -64,7 +64,10 @@ class HandConfig:
     robot's side to the robot base frame. ``theta0``: the robot calibration pose (rad, joints not
     named are 0, clipped into the limits). ``a_align``/``a_couple``/``a_smooth``, ``sigma``,
     ``tau``: cost weights and the pinch activation. ``solver``/``guard``: iteration and
-    missing-data settings.
+    missing-data settings. ``smoothing``: speed-adaptive smoothness weights (see
+    :class:`HandRetargeter`); empty = the constant ``a_smooth``. ``coupling.exclusive_m``: the
+    one-finger-at-a-time gating length of the coupling weights (0 = off); ``coupling.weight_<finger>``
+    a per-finger factor on beta (default 1).
     """
 
     model: str
@@ -81,6 +84,8 @@ class HandConfig:
     tau: float
     solver: dict[str, float] = field(default_factory=dict)
     guard: dict[str, float] = field(default_factory=dict)
+    smoothing: dict[str, float] = field(default_factory=dict)
+    coupling: dict[str, float] = field(default_factory=dict)
     source: str = ""
 
     def to_robot(self, human_side: str) -> np.ndarray:
@@ -125,9 +130,14 @@ def available_configs() -> list[str]:
     return sorted(p.stem for p in d.glob("*.yaml")) if d.is_dir() else []
 
 
-_ALLOWED = {"version", "model", "side", "to_robot", "keypoints", "theta0", "weights", "sigma", "tau", "solver", "guard"}
+_ALLOWED = {
+    "version", "model", "side", "to_robot", "keypoints", "theta0", "weights", "sigma", "tau", "solver", "guard",
+    "smoothing", "coupling",
+}  # fmt: skip
 _SOLVER_KEYS = {"max_iter", "tol_rad", "damping", "trust_rad", "qp_eps_abs"}
 _GUARD_KEYS = {"min_confidence", "fade_frames"}
+_SMOOTHING_KEYS = {"speed_ref_m", "speed_alpha"}
+_COUPLING_KEYS = {"exclusive_m", "weight_index", "weight_middle", "weight_ring", "weight_pinky"}
 _WEIGHT_KEYS = {"a_align", "a_couple", "a_smooth"}
 
 
@@ -198,7 +208,14 @@ def parse_hand_config(d: Mapping[str, Any], file: str = "<config>") -> HandConfi
         raise PresetError(file, "theta0", "must map joint names to angles (rad)")
     solver = d.get("solver") or {}
     guard = d.get("guard") or {}
-    for name, sub, keys in (("solver", solver, _SOLVER_KEYS), ("guard", guard, _GUARD_KEYS)):
+    smoothing = d.get("smoothing") or {}
+    coupling = d.get("coupling") or {}
+    for name, sub, keys in (
+        ("coupling", coupling, _COUPLING_KEYS),
+        ("solver", solver, _SOLVER_KEYS),
+        ("guard", guard, _GUARD_KEYS),
+        ("smoothing", smoothing, _SMOOTHING_KEYS),
+    ):
         if not isinstance(sub, Mapping):
             raise PresetError(file, name, "must be a mapping")
         bad = sorted(set(sub) - keys)
@@ -219,6 +236,8 @@ def parse_hand_config(d: Mapping[str, Any], file: str = "<config>") -> HandConfi
         tau=_real(file, "tau", d["tau"]),
         solver={k: _num(file, f"solver.{k}", v) for k, v in solver.items()},
         guard={k: _num(file, f"guard.{k}", v) for k, v in guard.items()},
+        smoothing={k: _num(file, f"smoothing.{k}", v) for k, v in smoothing.items()},
+        coupling={k: _num(file, f"coupling.{k}", v) for k, v in coupling.items()},
         source=file,
     )
 
@@ -313,6 +332,10 @@ class HandRetargeter:
         self.a_couple = cfg.a_couple if a_couple is None else float(a_couple)
         self.a_smooth = cfg.a_smooth if a_smooth is None else float(a_smooth)
         self.sigma, self.tau = cfg.sigma, cfg.tau
+        self.couple_exclusive_m = float(cfg.coupling.get("exclusive_m", 0.0))
+        self.couple_finger_weights = np.array(
+            [float(cfg.coupling.get(f"weight_{f}", 1.0)) for f in COUPLED_FINGERS], dtype=np.float64
+        )
         # keypoints (21, 3) human canonical -> targets (K, 3) robot base: T = Lk @ p @ W^T + Dk
         lmat, dmat = calib.matrices()
         rows = cfg.keypoint_indices()
@@ -342,6 +365,20 @@ class HandRetargeter:
             initial=calib.static_keypoints,
         )
         self.theta0 = cfg.theta0_array(self.kin)
+        # speed-adaptive smoothness: joint j of finger f gets a_smooth / (1 + (v_f / v_ref)^2), with
+        # v_f a low-passed speed (m/frame) of finger f's targets
+        self.speed_ref_m = float(cfg.smoothing.get("speed_ref_m", 0.0))
+        self.speed_alpha = float(cfg.smoothing.get("speed_alpha", 0.5))
+        self._finger_of_joint = np.array(
+            [next((i for i, f in enumerate(FINGERS) if j.startswith(f)), 0) for j in self.actuated], dtype=np.int64
+        )
+        self._finger_rows = [
+            [r for r, k in enumerate(rows) if k in cfg.chains[f]] for f in FINGERS
+        ]
+        self._prev_targets = np.zeros((len(rows), 3))
+        self._have_prev_targets = False
+        self._speed = np.zeros(len(FINGERS))
+        self._a_smooth_j = np.zeros(self.kin.n)
         # buffers
         self._tmp21 = np.zeros((NUM_KEYPOINTS, 3))
         self._tk = np.zeros((len(rows), 3))
@@ -360,6 +397,8 @@ class HandRetargeter:
     def reset(self, q_rad: np.ndarray | None = None) -> None:
         """Start over from ``q_rad`` (default: the calibration pose theta0); forget held keypoints."""
         self._q[:] = self.theta0 if q_rad is None else self.kin.clip(np.asarray(q_rad, dtype=np.float64))
+        self._have_prev_targets = False
+        self._speed[:] = 0.0
         self.guard.reset()
         self.solver.reset()
         self.last_info = RetargetInfo()
@@ -413,13 +452,20 @@ class HandRetargeter:
         np.sqrt(np.einsum("ij,ij->i", self._r_human, self._r_human), out=d)
         rho = 1.0 - (d - self._rho_min) * self._inv_range
         pinch_beta(rho, self.sigma, self.tau, out=self._beta)
+        if self.couple_exclusive_m > 0.0:
+            # the thumb pinches one finger at a time: fingers whose gap (above their calibrated
+            # contact distance) exceeds the smallest one fade out, e^(-excess / length)
+            gap = d - self._rho_min
+            self._beta *= np.exp(-(gap - gap.min()) / self.couple_exclusive_m)
+        self._beta *= self.couple_finger_weights
         np.sqrt(self._beta, out=self._sqrt_beta)
         t_tips = targets[self._tip_rows]
         np.subtract(t_tips[1:], t_tips[0], out=self._r_human)
         self._r_human *= (1.0 - self._beta)[:, None]
+        a_smooth = self._smooth_weights(targets)
         q = self.solver.solve(
             self._q, self._q, targets, self._sqrt_w, self._r_human, self._sqrt_beta,
-            self.a_align, self.a_couple, self.a_smooth,
+            self.a_align, self.a_couple, a_smooth,
         )  # fmt: skip
         self._q[:] = q
         self.frames_solved += 1
@@ -430,6 +476,23 @@ class HandRetargeter:
         info.beta = tuple(float(b) for b in self._beta)
         info.solve_time_s = time.perf_counter() - t0
         return self._emit(out)
+
+    def _smooth_weights(self, targets: np.ndarray) -> float | np.ndarray:
+        """The smoothness weight of this frame: constant, or per joint from its finger's speed."""
+        if self.speed_ref_m <= 0.0 or self.a_smooth <= 0.0:
+            return self.a_smooth
+        if self._have_prev_targets:
+            d = np.linalg.norm(targets - self._prev_targets, axis=1)
+            for i, rows in enumerate(self._finger_rows):
+                v = float(d[rows].max())
+                self._speed[i] += self.speed_alpha * (v - self._speed[i])
+        self._prev_targets[:] = targets
+        self._have_prev_targets = True
+        r = self._speed[self._finger_of_joint] / self.speed_ref_m
+        np.multiply(r, r, out=self._a_smooth_j)
+        self._a_smooth_j += 1.0
+        np.divide(self.a_smooth, self._a_smooth_j, out=self._a_smooth_j)
+        return self._a_smooth_j
 
     def _emit(self, out: np.ndarray | None) -> np.ndarray:
         if out is None:

@@ -158,11 +158,10 @@ class HandKinematics:
         pin = self._pin
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, self.q_full(qa))
-        pin.updateFramePlacements(model, data)
-        oMf = data.oMf
         P = self._P
+        ufp = pin.updateFramePlacement
         for k, fid in self._mov_pairs:
-            P[k] = oMf[fid].translation
+            P[k] = ufp(model, data, fid).translation
         wm = self._WM
         np.dot(data.J, self._Mcat, out=wm)
         n, kk = self.n, self.k
@@ -231,6 +230,21 @@ class CouplingIndex:
     thumb: int
     fingers: tuple[int, ...]
 
+    def difference_matrix(self, k: int) -> np.ndarray:
+        """(F, K): row f = e_finger_f - e_thumb, so ``D @ P`` are the thumb -> fingertip vectors."""
+        cache = _DIFF_CACHE.get((self, k))
+        if cache is None:
+            cache = np.zeros((len(self.fingers), k))
+            for i, f in enumerate(self.fingers):
+                cache[i, f] = 1.0
+                cache[i, self.thumb] = -1.0
+            cache.flags.writeable = False
+            _DIFF_CACHE[(self, k)] = cache
+        return cache
+
+
+_DIFF_CACHE: dict[tuple[CouplingIndex, int], np.ndarray] = {}
+
 
 def residual_model(
     targets_m: np.ndarray,
@@ -279,17 +293,13 @@ def coupling_rows(
     if r_human_m is None or sqrt_beta is None:
         raise ValueError("residual_model: coupling needs r_human_m and sqrt_beta")
     k = targets_m.shape[0]
-    nc = len(coupling.fingers)
-    c = np.multiply(np.sqrt(a_couple), sqrt_beta)
-    ac = A[k:]
-    ac[:] = 0.0
-    fi = list(coupling.fingers)
-    ac[range(nc), fi] = c
-    ac[:, coupling.thumb] = -c
+    diff = coupling.difference_matrix(k)
+    c = np.multiply(np.sqrt(a_couple), sqrt_beta)[:, None]
+    np.multiply(diff, c, out=A[k:])
     rc = r0[k:]
-    np.subtract(targets_m[fi], targets_m[coupling.thumb], out=rc)
+    np.dot(diff, targets_m, out=rc)
     rc -= r_human_m
-    rc *= c[:, None]
+    rc *= c
 
 
 def build_qp(
@@ -300,7 +310,7 @@ def build_qp(
     targets_m: np.ndarray,
     A: np.ndarray,
     r0: np.ndarray,
-    a_smooth: float,
+    a_smooth: float | np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
     damping: float = 1e-9,
@@ -311,7 +321,8 @@ def build_qp(
 
     ``points_m`` (K, 3) / ``jac`` (K, 3, n): frame positions and Jacobians at q; ``targets_m``
     (K, 3) the calibrated operator keypoints; ``A``, ``r0`` from :func:`residual_model`;
-    ``a_smooth`` the smoothness weight; ``lower``/``upper`` (n,) joint limits (rad);
+    ``a_smooth`` the smoothness weight (scalar, or (n,) per joint: ``sum_j a_j (q_j - q_prev_j)^2``);
+    ``lower``/``upper`` (n,) joint limits (rad);
     ``damping`` a Levenberg-Marquardt term; ``trust_rad`` a bound on each step component.
     """
     k = points_m.shape[0]
@@ -336,7 +347,8 @@ def build_qp(
     rc = rv[3 * k :]
     b.w_align = float(ra @ ra)
     b.w_couple = float(rc @ rc)
-    b.w_smooth = a_smooth * float(d @ d)
+    d2 = d * d if isinstance(a_smooth, np.ndarray) else None
+    b.w_smooth = float(a_smooth @ d2) if d2 is not None else a_smooth * float(d @ d)  # type: ignore[operator]
     d *= a_smooth
     b.g += d
     np.subtract(lower, q, out=b.l_box)

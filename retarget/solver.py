@@ -131,7 +131,7 @@ class GaussNewtonQP:
         sqrt_beta: np.ndarray | None,
         a_align: float,
         a_couple: float,
-        a_smooth: float,
+        a_smooth: float | np.ndarray,
         max_iter: int | None = None,
         tol_rad: float | None = None,
     ) -> np.ndarray:
@@ -180,7 +180,8 @@ class GaussNewtonQP:
                 break
         info.l_align = b.w_align / a_align if a_align > 0 else 0.0
         info.l_couple = b.w_couple / a_couple if a_couple > 0 else 0.0
-        info.l_smooth = b.w_smooth / a_smooth if a_smooth > 0 else 0.0
+        a_s_mean = float(np.mean(a_smooth))
+        info.l_smooth = b.w_smooth / a_s_mean if a_s_mean > 0 else 0.0
         info.cost = b.w_align + b.w_couple + b.w_smooth
         info.solve_time_s = time.perf_counter() - t0
         return q

@@ -5,7 +5,9 @@
 # theta0: the robot calibration pose (rad) matching the operator's static pose (flat open hand);
 #   joints not named are 0, clipped into the limits.
 # weights: a_align (1/m^2), a_couple (1/m^2), a_smooth (1/rad^2) of the three cost terms;
-#   sigma, tau: the pinch activation beta = 1 / (1 + exp(-sigma (rho - tau))).
+#   sigma, tau: the pinch activation beta = 1 / (1 + exp(-sigma (rho - tau))); tuned on a real
+#   MediaPipe sequence (bench/retarget.py): pinches under ~30 mm close, fingertips stay within ~1 mm
+#   of the alignment optimum.
 version: 1
 model: linkerhand_o6_left
 side: left
@@ -17,8 +19,13 @@ keypoints:
   ring: [[13, ring_proximal, 0.25], [14, ring_distal, 0.5], [16, ring_tip, 1.0]]
   pinky: [[17, pinky_proximal, 0.25], [18, pinky_distal, 0.5], [20, pinky_tip, 1.0]]
 theta0: {}
-weights: {a_align: 1.0, a_couple: 10.0, a_smooth: 0.0005}
-sigma: 25.0
-tau: 0.75
-solver: {max_iter: 4, tol_rad: 0.001, damping: 1.0e-9, trust_rad: 0.6}
+weights: {a_align: 1.0, a_couple: 50.0, a_smooth: 0.0015}
+sigma: 60.0
+tau: 0.84
+# coupling: one finger at a time (fingers whose gap exceeds the smallest by x fade as e^(-x/exclusive_m));
+#   per-finger factors on beta: thumb-index / thumb-middle are the precision pinches, ring / pinky
+#   oppositions cost more fingertip error than they gain on this hand.
+coupling: {exclusive_m: 0.01, weight_index: 1.0, weight_middle: 0.3, weight_ring: 0.05, weight_pinky: 0.05}
+# smoothing: {speed_ref_m: 0.004, speed_alpha: 0.5}   # optional speed-adaptive a_smooth (off)
+solver: {max_iter: 2, tol_rad: 0.001, damping: 1.0e-9, trust_rad: 0.6}
 guard: {min_confidence: 0.5, fade_frames: 5}
