@@ -715,6 +715,8 @@ class Recorder:
             with self._rec_lock:
                 if self._writer is None or self._ep is None:
                     continue
+                if frame.t_capture_ns < self._ep.t0_ns:
+                    continue  # exposed before the episode began (delivered late)
                 self._ep.gaps += gap
                 if last_rec_ns is not None and frame.t_capture_ns - last_rec_ns < min_dt_ns:
                     continue  # record rate below the camera rate: decimate

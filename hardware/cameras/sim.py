@@ -117,12 +117,9 @@ def _camera_main(cfg: dict[str, Any], ring: Any, req: Any, res: Any) -> None:
     if cfg.get("nice"):
         # the control loop goes first; a render that falls behind shows as skipped exposures
         try:
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        except (AttributeError, OSError):
-            try:
-                os.nice(int(cfg["nice"]))
-            except OSError:
-                pass
+            os.nice(int(cfg["nice"]))
+        except OSError:
+            pass
     try:
         from teledex.hardware.sim.world import SimWorld
 
@@ -169,9 +166,9 @@ class SimCamera(DeviceBase):
     world (the same as the main one). ``faults``: ``SimFault`` records of source ``camera``,
     timed by ``fault_clock`` (``teledex.hardware.sim.faults.FaultClock``). ``timeout_s``: the
     largest frame age ``read_latest`` accepts once frames flowed (then DeviceTimeout).
-    ``nice``: run the renderer at idle priority (Linux ``SCHED_IDLE``, else this niceness
-    increment; 0 = normal): on a small machine the control loop and the drivers must win the
-    CPU; a renderer that falls behind shows as skipped exposures, never as stale stamps.
+    ``nice``: the renderer process's niceness increment (default 10; 0 = normal): on a small
+    machine the control loop and the drivers must win the CPU; a renderer that falls behind
+    shows as skipped exposures and a longer exposure-to-delivery latency, never as wrong stamps.
 
     Counters (``stats()``): ``exposures``, ``dropped_busy`` (renderer still busy),
     ``rendered``, ``frames`` (delivered), ``dropped_fault``, ``stalled``, ``gaps_seen``.
