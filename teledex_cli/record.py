@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from rich import box
 from rich.console import Console, Group
 from rich.live import Live
 from rich.markup import escape
@@ -68,36 +69,35 @@ def episode_line(r: EpisodeResult) -> str:
 
 
 def episodes_table(res: SessionResult) -> Table:
-    t = Table(title=f"recorded into {escape(res.session_dir)}", title_justify="left")
+    t = Table(
+        title=f"recorded into {escape(res.session_dir)}", title_justify="left", box=box.SIMPLE_HEAD,
+        show_edge=False, collapse_padding=True,
+    )
     for col, just in (
         ("episode", "left"),
         ("status", "left"),
         ("frames", "right"),
-        ("time s", "right"),
-        ("sync ok", "right"),
+        ("s", "right"),
+        ("valid", "right"),
         ("max_diff ms\nmean/p99/max", "right"),
         ("stale/\nspread", "right"),
-        ("dropped/\ngaps", "right"),
-        ("control Hz\njitter p99 us", "right"),
-        ("size", "right"),
-        ("save s", "right"),
+        ("drop/\ngap", "right"),
+        ("saved\nin s", "right"),
     ):
-        t.add_column(col, justify=just)  # type: ignore[arg-type]
+        t.add_column(col, justify=just, no_wrap=col == "episode")  # type: ignore[arg-type]
     for r in res.episodes:
-        status = {"saved": "[green]saved[/green]", "discarded": "[yellow]discarded[/yellow]"}.get(
+        status = {"saved": "[green]saved[/green]", "discarded": "[yellow]discard[/yellow]"}.get(
             r.status, f"[red]{r.status}[/red]"
         )
         t.add_row(
-            r.name,
+            r.name.replace("episode_", ""),
             status,
             str(r.frames),
             f"{r.duration_s:.1f}",
-            f"{100.0 * r.success_rate:.1f}%",
-            f"{_f(r.max_diff_ms_mean)}/{_f(r.max_diff_ms_p99)}/{_f(r.max_diff_ms_max)}",
+            f"{100.0 * r.success_rate:.0f}%",
+            f"{_f(r.max_diff_ms_mean)}/{_f(r.max_diff_ms_p99)}/{_f(r.max_diff_ms_max, 0)}",
             f"{sum(r.stale.values())}/{r.inconsistent}",
             f"{r.dropped_frames}/{r.camera_gaps}",
-            f"{r.control.get('achieved_hz', 0.0):.1f} / {r.control.get('jitter_us_p99', 0.0):.0f}",
-            _mb(r.bytes_written),
             f"{r.save_s:.2f}",
         )
     return t

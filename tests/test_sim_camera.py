@@ -142,3 +142,20 @@ def test_bad_view_is_refused() -> None:
     with pytest.raises(ValueError, match="unknown view"):
         projection_intrinsics("ceiling", W, H)
     assert projection_intrinsics("top", 320, 240)["cx"] == pytest.approx(160.0)
+
+
+def test_realsense_without_its_package_is_unavailable_not_a_crash() -> None:
+    import importlib.util
+
+    from teledex.hardware import registry
+    from teledex.hardware.errors import DeviceUnavailable
+    from teledex.presets import load_preset
+
+    if importlib.util.find_spec("pyrealsense2") is not None:
+        pytest.skip("pyrealsense2 is installed here")
+    cfg = load_preset("piper_o6").preset.cameras["top"]
+    cam = registry.build(cfg, "top")  # building needs no package and no device
+    assert (cam.width, cam.height, cam.fps) == (640, 480, 30.0)
+    with pytest.raises(DeviceUnavailable, match="pyrealsense2"):
+        cam.connect()
+    assert not cam.connected
