@@ -160,7 +160,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    console = Console()
+    console = Console(width=220)
     if args.keypoints is not None:
         raw = np.load(args.keypoints).astype(np.float64)
         if raw.ndim != 3 or raw.shape[1:] != (21, 3):

@@ -23,6 +23,7 @@ Per-hand configuration is YAML shipped in ``teledex/retarget/configs/<model>.yam
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -35,7 +36,6 @@ import yaml
 
 from teledex.hardware.errors import PresetError, RetargetInfeasible, TeledexError
 from teledex.retarget.calibration import COUPLED_FINGERS, HandCalibration, template_calibration
-from teledex.retarget.costs import pinch_beta
 from teledex.retarget.keypoints import FINGERS, NUM_KEYPOINTS, TIP_INDICES, KeypointGuard
 from teledex.retarget.problem import CouplingIndex, HandKinematics
 from teledex.retarget.solver import GaussNewtonQP
@@ -336,6 +336,7 @@ class HandRetargeter:
         self.couple_finger_weights = np.array(
             [float(cfg.coupling.get(f"weight_{f}", 1.0)) for f in COUPLED_FINGERS], dtype=np.float64
         )
+        self._finger_w_l = [float(x) for x in self.couple_finger_weights]
         # keypoints (21, 3) human canonical -> targets (K, 3) robot base: T = Lk @ p @ W^T + Dk
         lmat, dmat = calib.matrices()
         rows = cfg.keypoint_indices()
@@ -348,6 +349,14 @@ class HandRetargeter:
         self._tip_rows = [tips["thumb"], *self.coupling.fingers]
         self._rho_min, self._rho_max = calib.rho_arrays()
         self._inv_range = 1.0 / (self._rho_max - self._rho_min)
+        self._rho_min_l = [float(x) for x in self._rho_min]
+        self._inv_range_l = [float(x) for x in self._inv_range]
+        # thumb -> fingertip difference operators on the 21 keypoints and on the K target rows
+        self._human_diff = np.zeros((len(COUPLED_FINGERS), NUM_KEYPOINTS))
+        for i, k in enumerate(TIP_INDICES[1:]):
+            self._human_diff[i, k], self._human_diff[i, TIP_INDICES[0]] = 1.0, -1.0
+        self._target_diff = np.ascontiguousarray(self.coupling.difference_matrix(len(rows)))
+        self._one_minus_beta = np.zeros(len(COUPLED_FINGERS))
         s = cfg.solver
         self.solver = GaussNewtonQP(
             self.kin,
@@ -356,7 +365,7 @@ class HandRetargeter:
             tol_rad=s.get("tol_rad", 1e-3),
             damping=s.get("damping", 1e-9),
             trust_rad=s.get("trust_rad", 0.6),
-            qp_eps_abs=s.get("qp_eps_abs", 1e-9),
+            qp_eps_abs=s.get("qp_eps_abs", 1e-8),
         )
         g = cfg.guard
         self.guard = KeypointGuard(
@@ -445,23 +454,7 @@ class HandRetargeter:
             info.solve_time_s = time.perf_counter() - t0
             return self._emit(out)
         targets = self.targets_for(clean)
-        # coupling weights from the operator's own (uncalibrated) thumb-fingertip distances
-        d = self._dist
-        tips = clean[list(TIP_INDICES)]
-        np.subtract(tips[1:], tips[0], out=self._r_human)
-        np.sqrt(np.einsum("ij,ij->i", self._r_human, self._r_human), out=d)
-        rho = 1.0 - (d - self._rho_min) * self._inv_range
-        pinch_beta(rho, self.sigma, self.tau, out=self._beta)
-        if self.couple_exclusive_m > 0.0:
-            # the thumb pinches one finger at a time: fingers whose gap (above their calibrated
-            # contact distance) exceeds the smallest one fade out, e^(-excess / length)
-            gap = d - self._rho_min
-            self._beta *= np.exp(-(gap - gap.min()) / self.couple_exclusive_m)
-        self._beta *= self.couple_finger_weights
-        np.sqrt(self._beta, out=self._sqrt_beta)
-        t_tips = targets[self._tip_rows]
-        np.subtract(t_tips[1:], t_tips[0], out=self._r_human)
-        self._r_human *= (1.0 - self._beta)[:, None]
+        self._coupling_weights(clean, targets)
         a_smooth = self._smooth_weights(targets)
         q = self.solver.solve(
             self._q, self._q, targets, self._sqrt_w, self._r_human, self._sqrt_beta,
@@ -476,6 +469,35 @@ class HandRetargeter:
         info.beta = tuple(float(b) for b in self._beta)
         info.solve_time_s = time.perf_counter() - t0
         return self._emit(out)
+
+    def _coupling_weights(self, clean: np.ndarray, targets: np.ndarray) -> None:
+        """beta_f (from the operator's own thumb-fingertip distances) and the targets R_H,f.
+
+        Four fingers: plain Python arithmetic is cheaper than a dozen tiny numpy calls here.
+        """
+        rh = self._r_human
+        np.dot(self._human_diff, clean, out=rh)  # operator thumb -> fingertip vectors (4, 3)
+        dist = [math.sqrt(x * x + y * y + z * z) for x, y, z in rh.tolist()]
+        sig, tau = self.sigma, self.tau
+        gaps = [dist[i] - self._rho_min_l[i] for i in range(4)]
+        gmin = min(gaps)
+        excl = self.couple_exclusive_m
+        beta = self._beta
+        for i in range(4):
+            rho = 1.0 - gaps[i] * self._inv_range_l[i]
+            z = min(60.0, max(-60.0, -sig * (rho - tau)))
+            b = 1.0 / (1.0 + math.exp(z))
+            if excl > 0.0:
+                # the thumb pinches one finger at a time: fingers whose gap (above their
+                # calibrated contact distance) exceeds the smallest one fade, e^(-excess / length)
+                b *= math.exp(-(gaps[i] - gmin) / excl)
+            b *= self._finger_w_l[i]
+            beta[i] = b
+            self._dist[i] = dist[i]
+        np.sqrt(beta, out=self._sqrt_beta)
+        np.dot(self._target_diff, targets, out=rh)  # calibrated thumb -> fingertip vectors
+        np.subtract(1.0, beta, out=self._one_minus_beta)
+        rh *= self._one_minus_beta[:, None]
 
     def _smooth_weights(self, targets: np.ndarray) -> float | np.ndarray:
         """The smoothness weight of this frame: constant, or per joint from its finger's speed."""

@@ -66,7 +66,7 @@ class GaussNewtonQP:
         tol_rad: float = 1e-3,
         damping: float = 1e-9,
         trust_rad: float = 0.6,
-        qp_eps_abs: float = 1e-9,
+        qp_eps_abs: float = 1e-8,
         qp_max_iter: int = 200,
     ) -> None:
         import proxsuite
@@ -84,6 +84,7 @@ class GaussNewtonQP:
         self.A = np.zeros((kin.k + nc, kin.k))
         self.r0 = np.zeros((kin.k + nc, 3))
         self._q = np.zeros(self.n)
+        self._absdq = np.zeros(self.n)
         self._qp = proxsuite.proxqp.dense.QP(self.n, 0, 0, True)
         s = self._qp.settings
         s.eps_abs = float(qp_eps_abs)
@@ -94,8 +95,7 @@ class GaussNewtonQP:
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
         self._max_iter_status = proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
         self._initialised = False
-        self._align_key: tuple[float, int] | None = None
-        self._sqrt_w_seen = np.zeros(0)
+        self._align_key: tuple[float, object] = (float("nan"), None)
         self.info = SolveInfo()
         self.qp_inits = 0  # how many times the QP object was (re)initialised
 
@@ -149,30 +149,30 @@ class GaussNewtonQP:
         cap = self.max_iter if max_iter is None else int(max_iter)
         tol = self.tol_rad if tol_rad is None else float(tol_rad)
         q = self._q
-        np.clip(q_init, kin.lower, kin.upper, out=q)
+        np.minimum(np.maximum(q_init, kin.lower, out=q), kin.upper, out=q)
         nc = 0 if self.coupling is None else len(self.coupling.fingers)
         if nc and (a_couple <= 0.0 or r_human_m is None or sqrt_beta is None):
             r_human_m, sqrt_beta, a_couple = np.zeros((nc, 3)), np.zeros(nc), 0.0
         A, r0 = self.A, self.r0
-        key = (a_align, id(sqrt_w))
-        if key != self._align_key or not np.array_equal(sqrt_w, self._sqrt_w_seen):
+        # the alignment block of A depends only on the weights: rebuilt when another weight array
+        # or a_align is passed (callers pass the same, unmodified array every frame)
+        if a_align != self._align_key[0] or sqrt_w is not self._align_key[1]:
             residual_model(targets_m, sqrt_w, None, None, None, a_align, 0.0, A[: kin.k], r0[: kin.k])
-            self._align_key = key
-            self._sqrt_w_seen = np.array(sqrt_w, dtype=np.float64)
+            self._align_key = (a_align, sqrt_w)
         if nc and self.coupling is not None:
             coupling_rows(targets_m, self.coupling, r_human_m, sqrt_beta, a_couple, A, r0)
         for _ in range(cap):
             P, J = kin.jacobians(q)
             build_qp(q, q_prev, P, J, targets_m, A, r0, a_smooth, kin.lower, kin.upper, self.damping, self.trust_rad, b)
             dq = self._qp_solve(b)
-            step = float(np.max(np.abs(dq)))
+            step = float(np.abs(dq, out=self._absdq).max())
             if not np.isfinite(step):
                 self._initialised = False
                 raise RetargetInfeasible(
                     f"hand retargeting for {kin.model_name}: non-finite QP step", status=info.qp_status
                 )
             q += dq
-            np.clip(q, kin.lower, kin.upper, out=q)
+            np.minimum(np.maximum(q, kin.lower, out=q), kin.upper, out=q)
             info.iterations += 1
             info.step_rad = step
             if step < tol:

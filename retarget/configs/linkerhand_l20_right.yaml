@@ -19,7 +19,7 @@ keypoints:
   ring: [[13, ring_proximal, 0.25], [14, ring_middle, 0.5], [15, ring_distal, 0.5], [16, ring_fingertip, 1.0]]
   pinky: [[17, pinky_proximal, 0.25], [18, pinky_middle, 0.5], [19, pinky_distal, 0.5], [20, pinky_fingertip, 1.0]]
 theta0: {}
-weights: {a_align: 1.0, a_couple: 50.0, a_smooth: 0.0015}
+weights: {a_align: 1.0, a_couple: 50.0, a_smooth: 0.001}
 sigma: 60.0
 tau: 0.84
 # coupling: one finger at a time (fingers whose gap exceeds the smallest by x fade as e^(-x/exclusive_m));
