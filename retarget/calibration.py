@@ -57,7 +57,7 @@ def static_pose(frames: np.ndarray) -> np.ndarray:
         a = a[None]
     if a.ndim != 3 or a.shape[1:] != (NUM_KEYPOINTS, 3):
         raise ValueError(f"static calibration frames: expected (T, 21, 3), got shape {a.shape}")
-    finite = np.isfinite(a).all(axis=2)
+    finite: np.ndarray = np.asarray(np.isfinite(a).all(axis=2))
     if not finite.any(axis=0).all():
         missing = [int(k) for k in np.nonzero(~finite.any(axis=0))[0]]
         raise ValueError(f"static calibration frames: keypoints {missing} are never finite")
@@ -156,9 +156,9 @@ def calibration_matrix(chains: Chains, scales: Mapping[str, np.ndarray], offsets
         for k in finger_kps:
             if k in rows:
                 continue
-            j = next((jj for jj in range(1, len(full)) if full[jj] > k), None)
-            if j is None:  # beyond the last mapped keypoint: extend with the last segment's scale
-                j = len(full) - 1
+            nxt = next((jj for jj in range(1, len(full)) if full[jj] > k), None)
+            # beyond the last mapped keypoint: extend with the last segment's scale
+            j = len(full) - 1 if nxt is None else nxt
             prev = full[j - 1]
             rows[k] = rows[prev] + s[j - 1] * (np.eye(NUM_KEYPOINTS)[k] - np.eye(NUM_KEYPOINTS)[prev])
         for k, row in rows.items():

@@ -347,8 +347,10 @@ def build_qp(
     rc = rv[3 * k :]
     b.w_align = float(ra @ ra)
     b.w_couple = float(rc @ rc)
-    d2 = d * d if isinstance(a_smooth, np.ndarray) else None
-    b.w_smooth = float(a_smooth @ d2) if d2 is not None else a_smooth * float(d @ d)  # type: ignore[operator]
+    if isinstance(a_smooth, np.ndarray):
+        b.w_smooth = float(a_smooth @ (d * d))
+    else:
+        b.w_smooth = float(a_smooth) * float(d @ d)
     d *= a_smooth
     b.g += d
     np.subtract(lower, q, out=b.l_box)

@@ -200,7 +200,7 @@ def _left(side_limits: dict[str, tuple[float, float]]) -> tuple[list[LinkSpec], 
     p_lo, p_hi = lim["thumb_cmc_pitch"]
     thumb_rpy = frame_rpy(THUMB_DIR, THUMB_FLEX_TOWARD)
     d = np.asarray(THUMB_DIR) / np.linalg.norm(THUMB_DIR)
-    meta_end = tuple(float(x) for x in d * THUMB_METACARPAL_M)
+    meta_end: Vec3 = (float(d[0] * THUMB_METACARPAL_M), float(d[1] * THUMB_METACARPAL_M), float(d[2] * THUMB_METACARPAL_M))
     l1, l2, l3 = THUMB_SEGMENTS_M
     links += [
         small_link("thumb_roll_link", 0.009),

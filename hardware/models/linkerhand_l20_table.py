@@ -92,7 +92,7 @@ def _left(lim: dict[str, tuple[float, float]]) -> tuple[list[LinkSpec], list[Joi
     links: list[LinkSpec] = [LinkSpec("base", PALM_MASS_KG, (Box(PALM_SIZE_M, PALM_CENTRE_M),), PALM_RGBA)]
     joints: list[JointSpec] = []
     d = np.asarray(THUMB_DIR) / np.linalg.norm(THUMB_DIR)
-    meta_end = tuple(float(x) for x in d * THUMB_METACARPAL_M)
+    meta_end: Vec3 = (float(d[0] * THUMB_METACARPAL_M), float(d[1] * THUMB_METACARPAL_M), float(d[2] * THUMB_METACARPAL_M))
     l1, l2, l3 = THUMB_SEGMENTS_M
     t_lo, t_hi = lim["thumb_tip"]
     links += [
