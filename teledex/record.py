@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import os
 import queue
 import threading
 import time
@@ -79,6 +80,8 @@ class RecordOptions:
     samples kept per source (2.5 s at 200 Hz). ``assembly_wait_ms``: how long past the exposure
     a frame may wait for late sources. ``operator_grace_s``: how long an operator device may
     be silent before it counts as vanished. ``camera_timeout_s``: same for the reference camera.
+    ``encoder_nice``: niceness of the video encoder processes (0 = leave them alone): on a
+    small machine the control loop must win the CPU; a backlog shows as counted drops.
     """
 
     task: str = ""
@@ -97,6 +100,7 @@ class RecordOptions:
     stable_timeout_s: float = 10.0
     chunk_rows: int = 30
     reset_scene: bool = True
+    encoder_nice: int = 10
 
 
 @dataclass
@@ -787,7 +791,7 @@ class Recorder:
 
     def make_writer(self, session_dir: Path, session_id: str, index: int) -> EpisodeWriter:
         """A writer for episode ``index`` (spawns the encoder processes: ~1 s; do it early)."""
-        return EpisodeWriter(
+        w = EpisodeWriter(
             session_dir,
             session_id,
             index,
@@ -798,6 +802,13 @@ class Recorder:
             chunk_rows=self.options.chunk_rows,
             video_settings=self.video,
         )
+        if self.options.encoder_nice:
+            for enc in w.encoders.values():  # the control loop goes first; a backlog shows as drops
+                try:
+                    os.setpriority(os.PRIO_PROCESS, int(enc.pid), self.options.encoder_nice)
+                except (OSError, TypeError):
+                    pass
+        return w
 
     def _camera_counters(self) -> dict[str, dict[str, int]]:
         return {n: dict(c.stats()) for n, c in self.cameras.items()}

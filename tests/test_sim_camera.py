@@ -57,7 +57,8 @@ def test_frames_seq_shape_stamps_and_intrinsics(world: SimWorld) -> None:
         assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
         for f in frames:
             assert f.rgb.shape == (H, W, 3) and f.rgb.dtype == np.uint8
-            assert t0 - 1_000_000_000 < f.t_capture_ns < t1
+            assert t0 - 1_000_000_000 < f.t_capture_ns < f.t_delivered_ns <= t1  # exposure, then delivery
+            assert f.render_ms > 0.0
         stamps = [f.t_capture_ns for f in frames]
         assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
         st = cam.stats()

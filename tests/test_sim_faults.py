@@ -232,3 +232,43 @@ def test_a_vanished_arm_holds_saves_and_exits_3(tmp_path: Path, capsys: pytest.C
     code, out = _validate(ep, capsys)
     assert code == 1
     assert f"{ep.parent.name}/{ep.name}: frame " in out and "spread>100ms" in out
+
+
+def test_glove_clock_offset_constant_is_estimated_away_a_step_is_caught(tmp_path: Path) -> None:
+    """The glove stamps its packets with its own clock: a constant offset is estimated and
+    removed; a step back (-300 ms) keeps the old estimate for a window of packets, so those
+    frames' spread exceeds the tolerance until the estimate catches up. Camera-less rig (the
+    frames are clocked by a timer) to keep it quick."""
+    import numpy as np
+
+    from teledex.hardware.rig import Rig
+    from teledex.record import Recorder, RecordOptions, run_session
+    from teledex.retarget.strategy import make_strategy
+    from teledex.storage.episode import EpisodeReader, create_session
+
+    spec = "[{source: glove, kind: clock_offset, offset_ms: 5000}, {source: glove, kind: clock_offset, at_s: 0.8, offset_ms: -300}]"
+    loaded = load_preset("piper_o6", [f"sim.faults={spec}"])
+    p = loaded.preset
+    with Rig(loaded, sim=True, physics="kinematic") as rig:
+        strat = make_strategy(p, rig.arm.features, rig.hand.features, rig.operators["hand"].channel_names)
+        rec = Recorder(rig, strat, loaded, RecordOptions(episodes=1, episode_time_s=4.5, reset_time_s=0), sim=True)
+        rec.start()
+        try:
+            res = run_session(rec, create_session(tmp_path), 0)
+        finally:
+            rec.stop()
+    assert res.error is None
+    (ep,) = res.episodes
+    r = EpisodeReader(ep.path or "")
+    tele = r.telemetry
+    t = (tele["t_ns"] - tele["t_ns"][0]) / 1e9
+    valid = tele["sync_is_valid"]
+    assert valid[t < 0.7].all()  # +5 s device clock: estimated away from the first packets
+    bad = ~valid
+    assert bad.sum() >= 15 and t[bad].min() > 0.75
+    assert all("spread>100ms" in str(x) for x in tele["sync_reasons"][bad])
+    assert valid[t > 4.0].all()  # the window of old estimates (256 packets) has passed
+    off = r.metadata["recording"]["clock_offsets_ns"]["glove"]
+    assert -4.8e9 < off < -4.6e9  # 5000 - 300 ms ahead of our clock, plus the UDP latency
+    assert r.metadata["recording"]["fault_counters"]["glove_relay:offset_applied"] > 100
+    assert np.isfinite(tele["qpos"]).all()

@@ -34,6 +34,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
@@ -42,12 +43,21 @@ from teledex.hardware.base import DeviceBase
 from teledex.hardware.errors import DeviceInitError, DeviceTimeout, DeviceUnavailable
 from teledex.hardware.roles import Frame
 
-__all__ = ["SimCamera", "Snapshot", "apply_snapshot", "projection_intrinsics", "world_snapshot"]
+__all__ = ["SimCamera", "SimFrame", "Snapshot", "apply_snapshot", "projection_intrinsics", "world_snapshot"]
 
 #: joint positions by name (rad | m) and object poses by name ((x, y, z) m, (x, y, z, w))
 Snapshot = tuple[dict[str, float], dict[str, tuple[Sequence[float], Sequence[float]]]]
 
 _N_SLOTS = 4
+
+
+@dataclass(frozen=True)
+class SimFrame(Frame):
+    """A ``Frame`` that also carries its delivery stamp (``time.monotonic_ns()`` when it was
+    handed to consumers) and its render time; latency = ``t_delivered_ns - t_capture_ns``."""
+
+    t_delivered_ns: int = 0
+    render_ms: float = 0.0
 
 
 def projection_intrinsics(view: str, width: int, height: int) -> dict[str, float]:
@@ -220,7 +230,7 @@ class SimCamera(DeviceBase):
         self._rng = random.Random(seed)
         self._intr = projection_intrinsics(view, self.width, self.height)
         self._cond = threading.Condition()
-        self._latest: Frame | None = None
+        self._latest: SimFrame | None = None
         self._in_flight = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -390,7 +400,9 @@ class SimCamera(DeviceBase):
             self._render_ms.append((t_done - t_start) / 1e6)
             if self._faulted():
                 continue
-            frame = Frame(rgb=rgb, t_capture_ns=int(t_cap), seq=int(seq))
+            frame = SimFrame(
+                rgb=rgb, t_capture_ns=int(t_cap), seq=int(seq), t_delivered_ns=t_del, render_ms=(t_done - t_start) / 1e6
+            )
             with self._cond:
                 prev = self._last_seq_delivered
                 if prev is not None and seq > prev + 1:
@@ -418,7 +430,7 @@ class SimCamera(DeviceBase):
         return False
 
     # -- Camera API --------------------------------------------------------------------------
-    def read_latest(self) -> Frame | None:
+    def read_latest(self) -> SimFrame | None:
         """Newest delivered frame; None before the first; DeviceTimeout once frames stopped
         for longer than ``timeout_s``."""
         self._require_connected()
@@ -432,7 +444,7 @@ class SimCamera(DeviceBase):
             )
         return f
 
-    def wait_frame(self, after_seq: int | None, timeout_s: float) -> Frame | None:
+    def wait_frame(self, after_seq: int | None, timeout_s: float) -> SimFrame | None:
         """The newest frame with ``seq > after_seq`` (any frame when None), waiting up to
         ``timeout_s``; None on timeout. Frames in between that were not picked up are gaps."""
         self._require_connected()
@@ -447,7 +459,7 @@ class SimCamera(DeviceBase):
                     return None
                 self._cond.wait(left)
 
-    def wait_first(self, timeout_s: float = 5.0) -> Frame:
+    def wait_first(self, timeout_s: float = 5.0) -> SimFrame:
         f = self.wait_frame(None, timeout_s)
         if f is None:
             raise DeviceTimeout(f"camera {self.name}: no frame from sim view {self.view!r} within {timeout_s:g} s")
