@@ -12,7 +12,10 @@ Per hand model it runs the retargeter frame by frame over a keypoint clip and re
 * ``jerk``: mean |third difference| of the joint angles (rad/s^3 at the clip rate), and
   ``lag_frames``: the shift (frames, sub-frame by a parabola) that best aligns our output with the
   unfiltered per-frame optimum. The anchor is that optimum through the low-pass filter of the
-  public baseline (exponential, alpha = 0.2): ``anchor_jerk`` / ``anchor_lag_frames``.
+  public baseline (exponential, alpha = 0.2): ``anchor_jerk`` / ``anchor_lag_frames`` (a strict
+  anchor: the filter applied to *our* converged optimum). ``vector_anchor_jerk`` /
+  ``vector_anchor_lag_frames``: the same filter on an approximation of the baseline's own
+  unfiltered output (:func:`vector_anchor`), lag against that unfiltered output.
 
 Clips: (a) synthetic (our human hand model going through open / fist / pinches / spread, with
 1.5 mm jitter; template calibration), or (b) ``--keypoints file.npy`` (T x 21 x 3, metres,
@@ -75,6 +78,29 @@ def lag_frames(q: np.ndarray, ref: np.ndarray, max_lag: int = 10) -> float:
     return float(lags[i])
 
 
+def vector_anchor(rt: HandRetargeter, kp: np.ndarray, norm_delta: float = 4e-3, scale: float = 1.0) -> np.ndarray:
+    """An approximation of the public baseline's *unfiltered* output: its vector cost (robot
+    wrist -> fingertip vectors against the operator's, times ``scale``, no calibration) with its
+    ``norm_delta |q - q_prev|^2`` regulariser, warm-started and solved to convergence per frame
+    (our Gauss-Newton/QP solver standing in for NLopt SLSQP; squared instead of Huber loss)."""
+    from teledex.retarget.solver import GaussNewtonQP
+
+    solver = GaussNewtonQP(rt.kin, rt.coupling, max_iter=50, tol_rad=1e-6, damping=1e-12, trust_rad=0.5)
+    w = np.zeros(rt.kin.k)
+    w[rt.tip_rows] = 1.0
+    to_robot = rt.config.to_robot(rt.human_side)
+    zeros_r, zeros_b = np.zeros((4, 3)), np.zeros(4)
+    q_prev = rt.theta0.copy()
+    out = np.empty((len(kp), rt.kin.n))
+    rows = rt.config.keypoint_indices()
+    for t, f in enumerate(kp):
+        p = (f @ to_robot.T) * scale
+        targets = p[rows]
+        q_prev = solver.solve(q_prev, q_prev, targets, w, zeros_r, zeros_b, 1.0, 0.0, norm_delta).copy()
+        out[t] = q_prev
+    return out
+
+
 def sequence_calibration(model: str, kp: np.ndarray, human_side: str):
     """Static pose = the 15 most open frames (wrist-tip distance over wrist-middle MCP distance);
     ranges = the whole sequence."""
@@ -125,6 +151,8 @@ def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) ->
     gaps = np.array([np.linalg.norm(np.diff(rt.tip_positions(q[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
     gaps_best = np.array([np.linalg.norm(np.diff(rt.tip_positions(best[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
     anchor = ema(best, ANCHOR_ALPHA)
+    vec = vector_anchor(rt, kp)
+    vec_anchor = ema(vec, ANCHOR_ALPHA)
     ms = lat * 1e3
     return {
         "median_ms": float(np.median(ms)),
@@ -143,6 +171,9 @@ def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) ->
         "anchor_jerk": jerk(anchor, fps),
         "anchor_lag_frames": lag_frames(anchor, best),
         "best_jerk": jerk(best, fps),
+        "vector_anchor_jerk": jerk(vec_anchor, fps),
+        "vector_anchor_lag_frames": lag_frames(vec_anchor, vec),
+        "vector_raw_jerk": jerk(vec, fps),
         "mean_iterations": float(iters.mean()),
         "dof": int(rt.kin.n),
         "frames": int(n),
@@ -196,6 +227,7 @@ def main() -> None:
         ("(max)", "pinch_gap_max_mm", "{:.2f}"),
         ("jerk", "jerk", "{:.1f}"),
         ("anchor jerk", "anchor_jerk", "{:.1f}"),
+        ("vec anchor jerk", "vector_anchor_jerk", "{:.1f}"),
         ("lag", "lag_frames", "{:.2f}"),
         ("anchor lag", "anchor_lag_frames", "{:.2f}"),
         ("iters", "mean_iterations", "{:.2f}"),
