@@ -81,6 +81,8 @@ class Rig:
                 wait_first = getattr(dev, "wait_first", None)
                 if wait_first is not None:
                     wait_first(max(1.0, 4 * getattr(dev, "timeout_s", 0.25)))
+            if self.backend is not None:
+                self.backend.restart_faults()  # sim fault times count from here (or each episode)
         except BaseException:
             self.close()
             raise

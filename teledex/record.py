@@ -502,6 +502,7 @@ class Recorder:
         self._ep_cam0: dict[str, dict[str, int]] = {}
         self._ep_src0: dict[str, int] = {}
         self._ep_tick0 = 0
+        self._ep_silences0: dict[str, int] = {}
         self.fatal: BaseException | None = None
         self._fatal_lock = threading.Lock()
         self._last: dict[str, Any] = {}
@@ -823,6 +824,7 @@ class Recorder:
             self._ep_cam0 = self._camera_counters()
             self._ep_src0 = {s: b.total for s, b in self.sync.buffers.items()}
             self._ep_tick0 = self._ticks
+            self._ep_silences0 = {g.name: g.silent_events for g in self.guards.values()}
             self._ep = _EpisodeStats(self.sources)
             self._ep_index = writer.episode_index
             self._writer = writer
@@ -910,7 +912,9 @@ class Recorder:
             "camera_gaps": ep.gaps,
             "control": figs["control"],
             "clock_offsets_ns": {s: e.offset_ns for s, e in self.sync.offsets.items()},
-            "operator_silences": {g.name: g.silent_events for g in self.guards.values()},
+            "operator_silences": {
+                g.name: g.silent_events - self._ep_silences0.get(g.name, 0) for g in self.guards.values()
+            },
             "fault_counters": backend.fault_counters() if backend is not None else {},
         }
         try:

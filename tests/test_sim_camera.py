@@ -88,7 +88,7 @@ def test_image_follows_the_world(world: SimWorld) -> None:
 
 
 def test_drop_fault_leaves_gaps_never_duplicates(world: SimWorld) -> None:
-    clock = FaultClock()
+    clock = FaultClock(armed=True)
     faults = (SimFault(source="camera", kind="drop", rate=0.4),)
     cam = SimCamera("top", "top", W, H, 30, snapshot=lambda: world_snapshot(world), faults=faults, fault_clock=clock)
     with cam:

@@ -104,7 +104,7 @@ def _send_and_collect(relay_port: int, rx: socket.socket, n: int) -> list[bytes]
 
 def test_glove_relay_drops_and_shifts_the_sender_clock() -> None:
     rx = _udp_pair()
-    clock = FaultClock()
+    clock = FaultClock(armed=True)
     faults = parse_fault_spec("glove.drop=0.5,glove.clock_offset=250ms")
     relay = GloveRelay(rx.getsockname(), faults, clock, seed=1).start()
     try:
@@ -121,7 +121,7 @@ def test_glove_relay_drops_and_shifts_the_sender_clock() -> None:
 
 def test_glove_relay_stall_window() -> None:
     rx = _udp_pair()
-    clock = FaultClock()
+    clock = FaultClock(armed=True)
     relay = GloveRelay(rx.getsockname(), parse_fault_spec("glove.stall@0+30"), clock).start()
     try:
         assert _send_and_collect(relay.port, rx, 20) == []
@@ -272,3 +272,12 @@ def test_glove_clock_offset_constant_is_estimated_away_a_step_is_caught(tmp_path
     assert -4.8e9 < off < -4.6e9  # 5000 - 300 ms ahead of our clock, plus the UDP latency
     assert r.metadata["recording"]["fault_counters"]["glove_relay:offset_applied"] > 100
     assert np.isfinite(tele["qpos"]).all()
+
+
+def test_fault_clock_is_disarmed_until_restarted() -> None:
+    clock = FaultClock()
+    f = parse_fault_spec("glove.stall@0+100,camera.drop=1")
+    assert clock.t_s() == -1.0 and not clock.armed
+    assert not stalled(f, "glove", clock.t_s()) and drop_rate(f, "camera", clock.t_s()) == 0.0
+    clock.restart()
+    assert clock.armed and 0.0 <= clock.t_s() < 1.0 and stalled(f, "glove", clock.t_s())

@@ -1,9 +1,9 @@
 """Faults injected into the simulated rig: stalls, drops and clock offsets (``--sim-faults``).
 
 Faults come from the preset's ``sim.faults`` block or the ``--sim-faults`` spec (same meaning,
-see :func:`parse_fault_spec`). Times are seconds from the fault clock's epoch, which the
-recorder moves to the start of each episode (``FaultClock.restart``), so every episode sees
-the same schedule. Default: no faults, nothing of this module runs.
+see :func:`parse_fault_spec`). Times are seconds from the fault clock's epoch: the rig arms it
+once connected and the recorder moves it to the start of each episode (``FaultClock.restart``),
+so every episode sees the same schedule. Default: no faults, nothing of this module runs.
 
 Where each fault acts (always on the far side of the real driver, never inside it):
 
@@ -116,10 +116,14 @@ def format_faults(faults: Iterable[SimFault]) -> str:
 
 
 class FaultClock:
-    """Seconds since the fault epoch (``time.monotonic_ns()`` based); ``restart()`` moves the epoch to now."""
+    """Seconds since the fault epoch (``time.monotonic_ns()`` based).
 
-    def __init__(self) -> None:
-        self._epoch_ns = time.monotonic_ns()
+    Starts disarmed (``t_s()`` is -1: no fault is active, so connecting is never disturbed);
+    ``restart()`` arms it with the epoch at now (or ``t0_ns``).
+    """
+
+    def __init__(self, armed: bool = False) -> None:
+        self._epoch_ns: int | None = time.monotonic_ns() if armed else None
         self._lock = threading.Lock()
 
     def restart(self, t0_ns: int | None = None) -> None:
@@ -127,13 +131,17 @@ class FaultClock:
             self._epoch_ns = time.monotonic_ns() if t0_ns is None else int(t0_ns)
 
     @property
-    def epoch_ns(self) -> int:
+    def armed(self) -> bool:
         with self._lock:
-            return self._epoch_ns
+            return self._epoch_ns is not None
 
     def t_s(self, now_ns: int | None = None) -> float:
+        with self._lock:
+            epoch = self._epoch_ns
+        if epoch is None:
+            return -1.0
         now = time.monotonic_ns() if now_ns is None else now_ns
-        return (now - self.epoch_ns) / 1e9
+        return (now - epoch) / 1e9
 
 
 def _mine(faults: Iterable[SimFault], source: str, kind: str) -> list[SimFault]:
