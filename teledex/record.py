@@ -560,8 +560,12 @@ class Recorder:
     def _control_main(self) -> None:
         try:
             self.session.run(None, self._stop, self._on_tick)
-        except BaseException as e:  # the robot is held by run(); report to the session loop
+        except TeledexError as e:  # the robot is held by run(); report to the session loop
             self._set_fatal(e)
+        except Exception as e:
+            err = TeledexError(f"control loop failed: {type(e).__name__}: {e}")
+            err.__cause__ = e
+            self._set_fatal(err)
 
     def set_hold(self, hold: bool) -> None:
         """True: the robot holds its last targets (operators are not followed); False: teleop."""
@@ -805,9 +809,11 @@ class Recorder:
         )
         if self.options.encoder_nice:
             for enc in w.encoders.values():  # the control loop goes first; a backlog shows as drops
+                if enc.pid is None:
+                    continue
                 try:
-                    os.setpriority(os.PRIO_PROCESS, int(enc.pid), self.options.encoder_nice)
-                except (OSError, TypeError):
+                    os.setpriority(os.PRIO_PROCESS, enc.pid, self.options.encoder_nice)
+                except OSError:
                     pass
         return w
 
@@ -836,9 +842,9 @@ class Recorder:
         cams: dict[str, dict[str, Any]] = {}
         now = self._camera_counters()
         for n, c in self.cameras.items():
-            d = {k: v - self._ep_cam0.get(n, {}).get(k, 0) for k, v in now[n].items()}
+            d: dict[str, Any] = {k: v - self._ep_cam0.get(n, {}).get(k, 0) for k, v in now[n].items()}
             d["fps_measured"] = d.get("frames", 0) / dur
-            lat = getattr(c, "latency_ms", lambda: {})()
+            lat: dict[str, float] = getattr(c, "latency_ms", dict)()
             d.update({k: v for k, v in lat.items() if k.startswith(("latency", "render"))})
             cams[n] = d
         ticks = self._tick_ns[self._ep_tick0 : min(self._ticks, self._tick_ns.size)]
