@@ -2,7 +2,8 @@
 
 Per hand model it runs the retargeter frame by frame over a keypoint clip and reports:
 
-* latency of ``HandRetargeter.step`` per frame (median, p90, p99, max; ms);
+* latency of ``HandRetargeter.step`` per frame (median, p90, p99, max; ms, wall clock) and the
+  thread CPU time per frame (``cpu_median_ms``, ``cpu_p99_ms``: unaffected by other processes);
 * ``tip_err_mm``: mean distance between the robot fingertips and the calibrated operator
   fingertips (the alignment targets), over frames and the 5 tips;
 * ``tip_err_best_mm``: the same for the per-frame optimum of the alignment cost alone, solved to
@@ -118,12 +119,15 @@ def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) ->
     rt.reset()
     q = np.empty((n, rt.kin.n))
     lat = np.empty(n)
+    cpu = np.empty(n)
     targets = np.empty((n, rt.kin.k, 3))
     iters = np.empty(n)
     for t in range(n):
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter()
         q[t] = rt.step(kp[t])
         lat[t] = time.perf_counter() - t0
+        cpu[t] = (time.thread_time_ns() - c0) * 1e-9
         targets[t] = rt.targets
         iters[t] = rt.last_info.iterations
     # the per-frame optimum of the alignment cost alone (multi-start, to convergence)
@@ -159,6 +163,9 @@ def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) ->
         "p90_ms": float(np.percentile(ms, 90)),
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(np.max(ms)),
+        # thread CPU time per frame: the same work without the waits of a shared, loaded machine
+        "cpu_median_ms": float(np.median(cpu) * 1e3),
+        "cpu_p99_ms": float(np.percentile(cpu, 99) * 1e3),
         "tip_err_mm": tip_err(q),
         "tip_err_best_mm": tip_err(best),
         "pinch_gap_mm": float(gaps.mean()) if gaps.size else float("nan"),
@@ -221,6 +228,8 @@ def main() -> None:
         ("p90 ms", "p90_ms", "{:.3f}"),
         ("p99 ms", "p99_ms", "{:.3f}"),
         ("max ms", "max_ms", "{:.3f}"),
+        ("cpu med", "cpu_median_ms", "{:.3f}"),
+        ("cpu p99", "cpu_p99_ms", "{:.3f}"),
         ("tip err mm", "tip_err_mm", "{:.2f}"),
         ("best mm", "tip_err_best_mm", "{:.2f}"),
         ("pinch gap mm", "pinch_gap_mm", "{:.2f}"),

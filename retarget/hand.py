@@ -261,7 +261,7 @@ def load_hand_config(name_or_path: str | Path) -> HandConfig:
 # -- the retargeter -----------------------------------------------------------------------------------
 @dataclass
 class RetargetInfo:
-    """What the last :meth:`HandRetargeter.step` did.
+    """What the last :meth:`HandRetargeter.step` did (one object, updated in place each step).
 
     ``status``: "converged" / "max_iter" (solver), "held" (no valid keypoint: no solve, the
     previous angles returned); ``keypoint_status`` from the guard ("ok", "partial", "held");
