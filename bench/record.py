@@ -112,8 +112,14 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="teledex-bench-") as tmp:
         out = args.out or Path(tmp)
+        from teledex.hardware.errors import TeledexError
+
         for i in range(args.runs):
-            r = one_run(args, out)
+            try:
+                r = one_run(args, out)
+            except TeledexError as e:  # e.g. a starved machine: a driver timed out
+                console.print(f"run {i + 1}/{args.runs} failed: {e}", highlight=False)
+                continue
             rows.append(r)
             console.print(
                 f"run {i + 1}/{args.runs}: {r['frames']:.0f} frames, sync {r['sync success (%)']:.1f}% valid, "
@@ -122,6 +128,9 @@ def main() -> None:
                 f"validate {r['validate']}",
                 highlight=False,
             )
+    if not rows:
+        console.print("no run completed")
+        raise SystemExit(1)
     title = (
         f"record --sim {args.preset}: {args.runs} run(s) x {args.duration:g} s, one camera, "
         f"{args.physics}, assembly: {args.assembly}{' + interpolate ' + args.interpolate if args.interpolate else ''}"
