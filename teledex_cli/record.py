@@ -269,15 +269,18 @@ def run_record(
                 p, rig.arm.features, rig.hand.features, getattr(glove, "channel_names", None), loaded.source
             )
             recorder = Recorder(rig, strategy, loaded, opts, sim=sim, physics=physics)
-            if resume is not None:
-                session_dir = resume
-            else:
-                session_dir = create_session(out, info={"preset": resolved, "cameras": cams, "record_hz": rate})
-            title = f"teledex record {p.name}{' --sim' if sim else ''} -> {session_dir}"
-            if not tty:
-                console.print(f"recording into {session_dir} (task {task!r}, {episodes} x {episode_time_s:g} s)", highlight=False)
-            recorder.start()
+            recorder.start()  # every source delivers (else DeviceTimeout) before a session is created
             try:
+                if resume is not None:
+                    session_dir = resume
+                else:
+                    session_dir = create_session(out, info={"preset": resolved, "cameras": cams, "record_hz": rate})
+                title = f"teledex record {p.name}{' --sim' if sim else ''} -> {session_dir}"
+                if not tty:
+                    console.print(
+                        f"recording into {session_dir} (task {task!r}, {episodes} x {episode_time_s:g} s)",
+                        highlight=False,
+                    )
                 last = [0.0]
                 n_done = [0]
 

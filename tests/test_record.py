@@ -34,6 +34,8 @@ from teledex.sync.timesync import TimeSyncManager
 
 MS = 1_000_000
 SOURCES = ("cam_top", "arm", "hand", "leader", "glove", "action")
+#: a starved CI machine must not trip the robot's 0.25 s feedback timeouts in these tests
+ROBUST = ["--set", "arm.feedback_timeout_s=1.0", "--set", "hand.timeout_s=1.0"]
 
 
 def _validate(path: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> tuple[int, str]:
@@ -44,7 +46,7 @@ def _validate(path: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> tu
 
 @pytest.mark.slow
 def test_record_two_episodes_end_to_end_then_resume(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["record", "--preset", "piper_o6", "--sim", "--task", "bottle peg-in-hole"]
+    args = ["record", "--preset", "piper_o6", "--sim", "--task", "bottle peg-in-hole", *ROBUST]
     code = run([*args, "--episodes", "2", "--episode-time-s", "3", "--reset-time-s", "0.5", "--out", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == 0, out
@@ -186,7 +188,7 @@ def test_min_spread_assembly_never_wider_than_nearest() -> None:
 
 def test_session_keys_discard_rerecord_and_quit(tmp_path: Path) -> None:
     """The episode loop driven by commands (what the keys send), on a camera-less kinematic rig."""
-    loaded = load_preset("piper_o6")
+    loaded = load_preset("piper_o6", ["arm.feedback_timeout_s=1.0", "hand.timeout_s=1.0"])
     p = loaded.preset
     opts = RecordOptions(task="keys", episodes=3, episode_time_s=30.0, reset_time_s=30.0)
     cmds: queue.Queue[Any] = queue.Queue()
@@ -232,7 +234,7 @@ def test_sigkill_mid_episode_leaves_data_that_repair_recovers(
     proc = subprocess.Popen(
         [
             sys.executable, "-m", "teledex.cli.app", "record", "--preset", "piper_o6", "--sim", "--physics",
-            "kinematic", "--episodes", "1", "--episode-time-s", "60", "--out", str(tmp_path),
+            "kinematic", "--episodes", "1", "--episode-time-s", "60", "--out", str(tmp_path), *ROBUST,
         ],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
     )
