@@ -2,7 +2,7 @@
 
 Records a sim episode (default 60 s; ``--duration`` to shorten) through the real drivers, then
 reads the saved episode back and prints: achieved control rate and period jitter, per-source
-sample rates, sync success and max_diff mean / p50 / p99 / max, each source's stamp offset
+sample rates and sample-interval jitter, sync success and max_diff mean / p50 / p99 / max, each source's stamp offset
 from the camera exposure (median / p99 of |ts - t_ref|), dropped frames, camera drops, encode
 lag, exposure-to-delivery latency, and the time from "episode end" to "episode saved".
 Targets (issue 3): mean max_diff <= 5 ms, p99 <= 10 ms, 100 % valid at 100 ms in simulation.
@@ -79,6 +79,8 @@ def one_run(args: argparse.Namespace, out: Path) -> dict[str, float | str]:
     }
     for src, hz in ep.source_rates_hz.items():
         row[f"rate {src} (Hz)"] = hz
+    for src, per in ep.source_periods_ms.items():
+        row[f"period {src} median / p99 (ms)"] = f"{per['median_ms']:.2f} / {per['p99_ms']:.2f}"
     for k in sorted(tele):
         if k.startswith("ts_") and not k.startswith("ts_cam"):
             d = np.abs(tele[k].astype(np.int64) - t) / MS

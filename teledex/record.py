@@ -129,6 +129,7 @@ class EpisodeResult:
     camera_gaps: int = 0
     cameras: dict[str, dict[str, Any]] = field(default_factory=dict)
     source_rates_hz: dict[str, float] = field(default_factory=dict)
+    source_periods_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     control: dict[str, float] = field(default_factory=dict)
     encode_lag_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     bytes_written: int = 0
@@ -511,6 +512,8 @@ class Recorder:
         self._rate_hist: deque[tuple[float, dict[str, int]]] = deque(maxlen=64)
         self.state = "teleop"
         self.sampler_counts: dict[str, int] = {"errors": 0}
+        self._last_stamp: dict[str, int] = {}
+        self._intervals: dict[str, deque[int]] = {s: deque(maxlen=200_000) for s in self.sources}
         self.stable_info: dict[str, Any] = {}
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -551,7 +554,7 @@ class Recorder:
     def _on_tick(self, res: TickResult) -> None:
         q = np.concatenate([res.applied[g].q for g in self.groups])
         t = min(res.applied[g].t_sent_ns for g in self.groups)
-        self.sync.push("action", t, q)
+        self._push("action", t, q)
         i = self._ticks
         if i < self._tick_ns.size:
             self._tick_ns[i] = res.t_ns
@@ -573,11 +576,21 @@ class Recorder:
             g.paused = hold
 
     # -- sampler thread ------------------------------------------------------------------------
+    def _push(self, src: str, t_ns: int, value: Any) -> None:
+        self.sync.push(src, t_ns, value)
+        self._interval(src, t_ns)
+
+    def _interval(self, src: str, t_ns: int) -> None:
+        last = self._last_stamp.get(src)
+        self._last_stamp[src] = t_ns
+        if last is not None:
+            self._intervals[src].append(t_ns - last)
+
     def _sample_joint(self, src: str, dev: Any) -> None:
         st: JointState = dev.read()
         if self._last.get(src) != st.t_capture_ns:
             self._last[src] = st.t_capture_ns
-            self.sync.push(src, st.t_capture_ns, st)
+            self._push(src, st.t_capture_ns, st)
 
     def _sample_operator(self, src: str, dev: Any) -> None:
         it = dev.read()
@@ -590,15 +603,16 @@ class Recorder:
         pkt = getattr(dev, "last_packet", None)
         ts_ms = getattr(pkt, "timestamp_ms", None)
         if ts_ms is not None and getattr(pkt, "seq", None) == it.seq:
-            self.sync.push_device(src, int(round(float(ts_ms) * 1e6)), it.t_capture_ns, it)
+            t = self.sync.push_device(src, int(round(float(ts_ms) * 1e6)), it.t_capture_ns, it)
+            self._interval(src, t)
         else:
-            self.sync.push(src, it.t_capture_ns, it)
+            self._push(src, it.t_capture_ns, it)
 
     def _sample_camera(self, src: str, cam: Any) -> None:
         f = cam.read_latest()
         if f is not None and self._last.get(src) != f.seq:
             self._last[src] = f.seq
-            self.sync.push(src, f.t_capture_ns, f)
+            self._push(src, f.t_capture_ns, f)
 
     def _sampler_main(self) -> None:
         robot = [(g, d) for g, d in self.rig.robot.items()]
@@ -720,7 +734,7 @@ class Recorder:
             gap = 0 if last_seq is None else max(0, int(frame.seq) - int(last_seq) - 1)
             last_seq = int(frame.seq)
             if ref_src is not None:
-                self.sync.push(ref_src, frame.t_capture_ns, frame)
+                self._push(ref_src, frame.t_capture_ns, frame)
             with self._rec_lock:
                 if self._writer is None or self._ep is None:
                     continue
@@ -831,6 +845,8 @@ class Recorder:
             self._ep_src0 = {s: b.total for s, b in self.sync.buffers.items()}
             self._ep_tick0 = self._ticks
             self._ep_silences0 = {g.name: g.silent_events for g in self.guards.values()}
+            for d in self._intervals.values():
+                d.clear()
             self._ep = _EpisodeStats(self.sources)
             self._ep_index = writer.episode_index
             self._writer = writer
@@ -860,7 +876,17 @@ class Recorder:
                     "overruns": float(np.count_nonzero(per > 2 * self.session.loop.period_ns)),
                 }
             )
-        return {"rates": rates, "cameras": cams, "control": control}
+        periods: dict[str, dict[str, float]] = {}
+        for src, d in self._intervals.items():
+            a = np.asarray(list(d), dtype=np.float64) / 1e6
+            if a.size > 2:
+                periods[src] = {
+                    "median_ms": float(np.median(a)),
+                    "p01_ms": float(np.percentile(a, 1)),
+                    "p99_ms": float(np.percentile(a, 99)),
+                    "max_ms": float(a.max()),
+                }
+        return {"rates": rates, "cameras": cams, "control": control, "periods": periods}
 
     def end_episode(self, discard: bool = False, ended_by: str = "time") -> EpisodeResult:
         """Stop recording; save (or discard) the episode. The robot holds (reset) from here on."""
@@ -895,6 +921,7 @@ class Recorder:
             camera_gaps=ep.gaps,
             cameras=figs["cameras"],
             source_rates_hz=figs["rates"],
+            source_periods_ms=figs["periods"],
             control=figs["control"],
         )
         if discard:
@@ -914,6 +941,7 @@ class Recorder:
                 "max_diff_ms_all": _stats_ms(ep.max_diff_all),
             },
             "source_rates_hz": figs["rates"],
+            "source_periods_ms": figs["periods"],
             "cameras": figs["cameras"],
             "camera_gaps": ep.gaps,
             "control": figs["control"],
