@@ -10,13 +10,30 @@ Per hand model it runs the retargeter frame by frame over a keypoint clip and re
   convergence without a time cap (multi-start: previous optimum, our output, the calibration pose);
 * ``pinch_gap_mm``: mean robot thumb-index tip distance over the frames where the operator's
   thumb-index tip distance is under 30 mm (and the max, ``pinch_gap_max_mm``);
-* ``jerk``: mean |third difference| of the joint angles (rad/s^3 at the clip rate), and
-  ``lag_frames``: the shift (frames, sub-frame by a parabola) that best aligns our output with the
-  unfiltered per-frame optimum. The anchor is that optimum through the low-pass filter of the
-  public baseline (exponential, alpha = 0.2): ``anchor_jerk`` / ``anchor_lag_frames`` (a strict
-  anchor: the filter applied to *our* converged optimum). ``vector_anchor_jerk`` /
-  ``vector_anchor_lag_frames``: the same filter on an approximation of the baseline's own
-  unfiltered output (:func:`vector_anchor`), lag against that unfiltered output.
+* ``jerk``: mean over frames and joints of |third difference| of the joint angles times fps^3
+  (rad/s^3 at the clip rate), :func:`jerk`;
+* ``lag_frames``: the shift k (frames, sub-frame by a parabola through the three best shifts)
+  minimising the mean squared difference between our joint trajectory at t and the unfiltered
+  per-frame optimum at t - k (:func:`lag_frames`; for zero-mean signals the same as maximising
+  their position cross-correlation). It is dominated by the low-frequency motion, where the
+  signal is (on the real sequence 90 % of the joint-angle power lies below 0.05 cycles/frame
+  while 75 % of the jerk power lies above 0.3). ``lag_vel_xcorr_frames`` (context only): the
+  shift maximising the cross-correlation of joint *velocities* instead. We do not use it as the
+  lag: against a noisy reference it finds the peak of the filter's impulse response, not its
+  delay (the alpha = 0.2 exponential filter, 4 frames of delay at DC, reads 0.4 frames on it);
+* the anchor: the per-frame optimum through the public baseline's exponential low-pass
+  (alpha = 0.2), measured with the same two functions against the same reference:
+  ``anchor_jerk`` / ``anchor_lag_frames`` (and its ``anchor_tip_err_mm``, ``anchor_pinch_gap_mm``).
+  ``vector_anchor_jerk`` / ``vector_anchor_lag_frames``: the same filter on an approximation of
+  the baseline's own unfiltered output (:func:`vector_anchor`), lag against that unfiltered output.
+
+Smoothing trade-off on the real 621-frame MediaPipe sequence (16-DoF L20, right; the output
+tracker's pole ``--tracker-w``, see ``teledex.retarget.hand.JointTracker``; ``smoothing.tracker_w``
+in the hand configs). Linear causal filters cannot reach the anchor's jerk at <= 1 frame lag: for
+white jitter the minimum-jerk FIR with a 1-frame DC delay passes 0.23 of the jerk, the anchor's
+exponential 0.12 (at 4 frames). Measured (jerk rad/s^3 / lag frames / tip err - best mm / pinch mm):
+
+    TRACKER_CURVE
 
 Clips: (a) synthetic (our human hand model going through open / fist / pinches / spread, with
 1.5 mm jitter; template calibration), or (b) ``--keypoints file.npy`` (T x 21 x 3, metres,
@@ -26,6 +43,7 @@ sequence).
 
 Usage: python bench/retarget.py [--keypoints F.npy] [--hands o6,l10,l20] [--side right]
                                 [--frames 600] [--fps 30] [--json out.json]
+                                [--tracker-w W] [--skip-vector-anchor]
 """
 
 from __future__ import annotations
@@ -79,6 +97,27 @@ def lag_frames(q: np.ndarray, ref: np.ndarray, max_lag: int = 10) -> float:
     return float(lags[i])
 
 
+def lag_vel_xcorr(q: np.ndarray, ref: np.ndarray, max_lag: int = 10) -> float:
+    """Shift k (frames) maximising the cross-correlation of joint velocities q'[t] . ref'[t - k]
+    (mean-removed, summed over joints), refined by a parabola. Context only (see the docstring)."""
+    a = np.diff(q, axis=0)
+    b = np.diff(ref, axis=0)
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    lags = np.arange(-3, max_lag + 1)
+    c = []
+    for k in lags:
+        x, y = (a[k:], b[: len(b) - k]) if k >= 0 else (a[: len(a) + k], b[-k:])
+        c.append(float(np.sum(x * y)) / len(x))
+    e = np.array(c)
+    i = int(np.argmax(e))
+    if 0 < i < len(e) - 1:
+        den = e[i - 1] - 2 * e[i] + e[i + 1]
+        off = 0.5 * (e[i - 1] - e[i + 1]) / den if den < 0 else 0.0
+        return float(lags[i] + off)
+    return float(lags[i])
+
+
 def vector_anchor(rt: HandRetargeter, kp: np.ndarray, norm_delta: float = 4e-3, scale: float = 1.0) -> np.ndarray:
     """An approximation of the public baseline's *unfiltered* output: its vector cost (robot
     wrist -> fingertip vectors against the operator's, times ``scale``, no calibration) with its
@@ -110,8 +149,11 @@ def sequence_calibration(model: str, kp: np.ndarray, human_side: str):
     return calibrate_from_captures(model, static, [kp], human_side=human_side, source="sequence")
 
 
-def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) -> dict[str, float]:
-    rt = HandRetargeter(model, calibration=calib)
+def run_hand(
+    model: str, kp: np.ndarray, fps: float, calib, console: Console, tracker_w: float | None = None,
+    with_vector_anchor: bool = True,
+) -> dict[str, float]:
+    rt = HandRetargeter(model, calibration=calib, tracker_w=tracker_w)
     n = len(kp)
     # warm up (imports, first QP init) on a few frames, then start over
     for f in kp[:5]:
@@ -152,10 +194,13 @@ def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) ->
 
     human_gap = np.linalg.norm(kp[:, 8] - kp[:, 4], axis=1) * 1e3
     pinch = np.nonzero(human_gap < PINCH_HUMAN_MM)[0]
-    gaps = np.array([np.linalg.norm(np.diff(rt.tip_positions(q[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
-    gaps_best = np.array([np.linalg.norm(np.diff(rt.tip_positions(best[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
+    def pinch_gaps(qs: np.ndarray) -> np.ndarray:
+        return np.array([np.linalg.norm(np.diff(rt.tip_positions(qs[t])[[0, 1]], axis=0)) for t in pinch]) * 1e3
+
+    gaps, gaps_best = pinch_gaps(q), pinch_gaps(best)
     anchor = ema(best, ANCHOR_ALPHA)
-    vec = vector_anchor(rt, kp)
+    gaps_anchor = pinch_gaps(anchor)
+    vec = vector_anchor(rt, kp) if with_vector_anchor else np.full_like(q, np.nan)
     vec_anchor = ema(vec, ANCHOR_ALPHA)
     ms = lat * 1e3
     return {
@@ -171,15 +216,20 @@ def run_hand(model: str, kp: np.ndarray, fps: float, calib, console: Console) ->
         "pinch_gap_mm": float(gaps.mean()) if gaps.size else float("nan"),
         "jerk": jerk(q, fps),
         "lag_frames": lag_frames(q, best),
+        "lag_vel_xcorr_frames": lag_vel_xcorr(q, best),
         # context
         "pinch_gap_max_mm": float(gaps.max()) if gaps.size else float("nan"),
         "pinch_gap_best_mm": float(gaps_best.mean()) if gaps_best.size else float("nan"),
         "pinch_frames": int(pinch.size),
         "anchor_jerk": jerk(anchor, fps),
         "anchor_lag_frames": lag_frames(anchor, best),
+        "anchor_lag_vel_xcorr_frames": lag_vel_xcorr(anchor, best),
+        "anchor_tip_err_mm": tip_err(anchor),
+        "anchor_pinch_gap_mm": float(gaps_anchor.mean()) if gaps_anchor.size else float("nan"),
+        "tracker_w": rt.tracker.w if rt.tracker is not None else 0.0,
         "best_jerk": jerk(best, fps),
-        "vector_anchor_jerk": jerk(vec_anchor, fps),
-        "vector_anchor_lag_frames": lag_frames(vec_anchor, vec),
+        "vector_anchor_jerk": jerk(vec_anchor, fps) if with_vector_anchor else float("nan"),
+        "vector_anchor_lag_frames": lag_frames(vec_anchor, vec) if with_vector_anchor else float("nan"),
         "vector_raw_jerk": jerk(vec, fps),
         "mean_iterations": float(iters.mean()),
         "dof": int(rt.kin.n),
@@ -197,6 +247,8 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--tracker-w", type=float, default=None, help="override the output tracker pole (0 = off)")
+    ap.add_argument("--skip-vector-anchor", action="store_true", help="skip the (slow) vector-cost anchor")
     args = ap.parse_args()
     console = Console(width=220)
     if args.keypoints is not None:
@@ -221,7 +273,7 @@ def main() -> None:
             hs = human_side
         calib = sequence_calibration(model, frames, hs) if args.keypoints is not None else template_calibration(model, human_side=hs)
         console.print(f"{model}: running on {clip} ...", highlight=False)
-        results[model] = run_hand(model, frames, args.fps, calib, console)
+        results[model] = run_hand(model, frames, args.fps, calib, console, args.tracker_w, not args.skip_vector_anchor)
     t = Table(title=f"hand retargeting: {clip}")
     cols = [
         ("median ms", "median_ms", "{:.3f}"),
@@ -239,6 +291,7 @@ def main() -> None:
         ("vec anchor jerk", "vector_anchor_jerk", "{:.1f}"),
         ("lag", "lag_frames", "{:.2f}"),
         ("anchor lag", "anchor_lag_frames", "{:.2f}"),
+        ("anchor tip", "anchor_tip_err_mm", "{:.2f}"),
         ("iters", "mean_iterations", "{:.2f}"),
     ]
     t.add_column("hand")

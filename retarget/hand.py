@@ -15,7 +15,14 @@ Pipeline per :meth:`HandRetargeter.step`:
 4. Coupling weights beta_f from the operator's thumb-fingertip distances and the calibrated
    pinch ranges (:mod:`teledex.retarget.costs`).
 5. Gauss-Newton / SQP steps (:mod:`teledex.retarget.solver`), one ProxSuite QP each, warm-started
-   from the previous frame, with the previous output as theta(t-1) of the smoothness term.
+   from the previous frame's solution, which is also theta(t-1) of the smoothness term.
+6. Optional output tracker (``smoothing.tracker_w`` > 0, :class:`JointTracker`): a critically
+   damped constant-velocity (alpha-beta) tracker on the joint angles. It predicts
+   ``y + v`` and corrects by ``alpha`` / ``beta`` of the innovation, so a ramp is followed with
+   no steady-state lag while frame-to-frame jitter (the jerk) is cut; joints of a finger in an
+   active pinch (coupling weight beta_f) bypass it (``pinch_bypass``) so pinches close without
+   delay. The QP's state (warm start, theta(t-1)) stays the unfiltered solution: the tracker is
+   open loop and never feeds lag back into the optimisation.
 
 Per-hand configuration is YAML shipped in ``teledex/retarget/configs/<model>.yaml``
 (:func:`load_hand_config`).
@@ -47,6 +54,7 @@ __all__ = [
     "HandConfig",
     "HandRetargeter",
     "RetargetInfeasible",
+    "JointTracker",
     "RetargetInfo",
     "available_configs",
     "load_hand_config",
@@ -64,8 +72,9 @@ class HandConfig:
     robot's side to the robot base frame. ``theta0``: the robot calibration pose (rad, joints not
     named are 0, clipped into the limits). ``a_align``/``a_couple``/``a_smooth``, ``sigma``,
     ``tau``: cost weights and the pinch activation. ``solver``/``guard``: iteration and
-    missing-data settings. ``smoothing``: speed-adaptive smoothness weights (see
-    :class:`HandRetargeter`); empty = the constant ``a_smooth``. ``coupling.exclusive_m``: the
+    missing-data settings. ``smoothing``: speed-adaptive smoothness weights (``speed_ref_m``,
+    ``speed_alpha``) and the output tracker (``tracker_w``, ``pinch_bypass``), see
+    :class:`HandRetargeter`; empty = the constant ``a_smooth`` and no tracker. ``coupling.exclusive_m``: the
     one-finger-at-a-time gating length of the coupling weights (0 = off); ``coupling.weight_<finger>``
     a per-finger factor on beta (default 1).
     """
@@ -136,7 +145,7 @@ _ALLOWED = {
 }  # fmt: skip
 _SOLVER_KEYS = {"max_iter", "tol_rad", "damping", "trust_rad", "qp_eps_abs"}
 _GUARD_KEYS = {"min_confidence", "fade_frames"}
-_SMOOTHING_KEYS = {"speed_ref_m", "speed_alpha"}
+_SMOOTHING_KEYS = {"speed_ref_m", "speed_alpha", "tracker_w", "pinch_bypass"}
 _COUPLING_KEYS = {"exclusive_m", "weight_index", "weight_middle", "weight_ring", "weight_pinky"}
 _WEIGHT_KEYS = {"a_align", "a_couple", "a_smooth"}
 
@@ -221,6 +230,8 @@ def parse_hand_config(d: Mapping[str, Any], file: str = "<config>") -> HandConfi
         bad = sorted(set(sub) - keys)
         if bad:
             raise PresetError(file, f"{name}.{bad[0]}", "unknown key", sorted(keys))
+    if "tracker_w" in smoothing and not (isinstance(smoothing["tracker_w"], int | float) and 0 <= smoothing["tracker_w"] < 1):
+        raise PresetError(file, "smoothing.tracker_w", f"must be in [0, 1), got {smoothing['tracker_w']!r}")
     return HandConfig(
         model=str(d["model"]),
         side=side,
@@ -258,6 +269,66 @@ def load_hand_config(name_or_path: str | Path) -> HandConfig:
     return parse_hand_config(d, str(p))
 
 
+class JointTracker:
+    """Critically damped constant-velocity tracker on the joint angles (rad), one per joint.
+
+    Per frame: prediction ``p = y + v``, innovation ``r = x - p``, update ``y = p + alpha r``,
+    ``v += beta r`` with ``alpha = 1 - w^2``, ``beta = (1 - w)^2`` (both closed-loop poles at
+    ``w``, 0 <= w < 1; w = 0 passes the input through). A constant-velocity input is followed
+    with zero steady-state lag; the frame-rate jitter is attenuated (w = 0.6: about 2x less
+    jerk than the input at ~0.45 frames of lag on a real MediaPipe sequence). ``bypass`` (n,)
+    in [0, 1] moves a joint's gains to pass-through (alpha -> 1, beta -> 0) for this frame.
+    The output is clipped into ``[lower, upper]``.
+    """
+
+    def __init__(self, w: float, lower: np.ndarray, upper: np.ndarray) -> None:
+        if not 0.0 <= w < 1.0:
+            raise ValueError(f"tracker bandwidth w must be in [0, 1), got {w}")
+        self.w = float(w)
+        self.alpha = 1.0 - w * w
+        self.beta = (1.0 - w) ** 2
+        self.lower, self.upper = lower, upper
+        n = lower.shape[0]
+        self.y = np.zeros(n)
+        self.v = np.zeros(n)
+        self._r = np.zeros(n)
+        self._a = np.zeros(n)
+        self._b = np.zeros(n)
+        self.started = False
+
+    def reset(self) -> None:
+        self.started = False
+        self.v[:] = 0.0
+
+    def hold(self) -> None:
+        """No new input this frame (held keypoints): keep the output, stop the motion."""
+        self.v[:] = 0.0
+
+    def update(self, x: np.ndarray, bypass: np.ndarray | None = None) -> np.ndarray:
+        """Filter one frame ``x`` (n,) rad; returns the internal output buffer."""
+        if not self.started:
+            self.y[:] = x
+            self.v[:] = 0.0
+            self.started = True
+            return self.y
+        y, v, r = self.y, self.v, self._r
+        y += v  # prediction
+        np.subtract(x, y, out=r)
+        if bypass is None:
+            y += self.alpha * r
+            v += self.beta * r
+        else:
+            a, b = self._a, self._b
+            np.multiply(bypass, 1.0 - self.alpha, out=a)
+            a += self.alpha
+            np.subtract(1.0, bypass, out=b)
+            b *= self.beta
+            y += a * r
+            v += b * r
+        np.minimum(np.maximum(y, self.lower, out=y), self.upper, out=y)
+        return y
+
+
 # -- the retargeter -----------------------------------------------------------------------------------
 @dataclass
 class RetargetInfo:
@@ -291,7 +362,8 @@ class HandRetargeter:
     shipped one); ``calibration``: a :class:`HandCalibration` for this model (default: the
     template calibration of our synthetic average hand). The operator's hand side is the
     calibration's ``human_side``. Overrides of the config's weights: ``a_align``, ``a_couple``,
-    ``a_smooth``, ``max_iter``.
+    ``a_smooth``, ``max_iter``, ``tracker_w`` (the output tracker's pole, 0 = off; see
+    :class:`JointTracker`).
     """
 
     def __init__(
@@ -304,6 +376,7 @@ class HandRetargeter:
         a_couple: float | None = None,
         a_smooth: float | None = None,
         max_iter: int | None = None,
+        tracker_w: float | None = None,
     ) -> None:
         if config is None:
             cfg = load_hand_config(hand_model_name)
@@ -384,6 +457,14 @@ class HandRetargeter:
         self._finger_rows = [
             [r for r, k in enumerate(rows) if k in cfg.chains[f]] for f in FINGERS
         ]
+        # output tracker (0 = off) and how strongly an active pinch bypasses it
+        tw = float(cfg.smoothing.get("tracker_w", 0.0)) if tracker_w is None else float(tracker_w)
+        self.tracker: JointTracker | None = JointTracker(tw, self.lower, self.upper) if tw > 0.0 else None
+        self.pinch_bypass = float(cfg.smoothing.get("pinch_bypass", 1.0))
+        self._bypass = np.zeros(self.kin.n)
+        self._thumb_joints = self._finger_of_joint == 0
+        self._pinch_joints = [self._finger_of_joint == i + 1 for i in range(len(COUPLED_FINGERS))]
+        self._y = np.zeros(self.kin.n)
         self._prev_targets = np.zeros((len(rows), 3))
         self._have_prev_targets = False
         self._speed = np.zeros(len(FINGERS))
@@ -406,6 +487,9 @@ class HandRetargeter:
     def reset(self, q_rad: np.ndarray | None = None) -> None:
         """Start over from ``q_rad`` (default: the calibration pose theta0); forget held keypoints."""
         self._q[:] = self.theta0 if q_rad is None else self.kin.clip(np.asarray(q_rad, dtype=np.float64))
+        self._y[:] = self._q
+        if self.tracker is not None:
+            self.tracker.reset()
         self._have_prev_targets = False
         self._speed[:] = 0.0
         self.guard.reset()
@@ -414,7 +498,12 @@ class HandRetargeter:
 
     @property
     def q(self) -> np.ndarray:
-        """The last output (actuated joints, rad; a copy)."""
+        """The last output (actuated joints, rad; a copy; after the tracker if one is configured)."""
+        return self._y.copy()
+
+    @property
+    def q_solution(self) -> np.ndarray:
+        """The last QP solution before the output tracker (rad; a copy)."""
         return self._q.copy()
 
     @property
@@ -450,6 +539,8 @@ class HandRetargeter:
         info = self.last_info
         if clean is None or kstatus == "held":
             self.frames_held += 1
+            if self.tracker is not None:
+                self.tracker.hold()
             info.status, info.keypoint_status, info.iterations = "held", kstatus, 0
             info.solve_time_s = time.perf_counter() - t0
             return self._emit(out)
@@ -461,6 +552,10 @@ class HandRetargeter:
             self.a_align, self.a_couple, a_smooth,
         )  # fmt: skip
         self._q[:] = q
+        if self.tracker is None:
+            self._y[:] = q
+        else:
+            self._y[:] = self.tracker.update(q, self._pinch_bypass_weights() if self.pinch_bypass > 0.0 else None)
         self.frames_solved += 1
         si = self.solver.info
         info.status, info.keypoint_status = si.status, kstatus
@@ -516,10 +611,24 @@ class HandRetargeter:
         np.divide(self.a_smooth, self._a_smooth_j, out=self._a_smooth_j)
         return self._a_smooth_j
 
+    def _pinch_bypass_weights(self) -> np.ndarray:
+        """(n,) in [0, 1]: per joint min(1, pinch_bypass * beta_f) for the joints of finger f
+        (the thumb takes the largest beta): a closing pinch passes the tracker undelayed."""
+        bp = self._bypass
+        bp[:] = 0.0
+        g = self.pinch_bypass
+        bmax = 0.0
+        for i, m in enumerate(self._pinch_joints):
+            b = min(1.0, g * float(self._beta[i]))
+            bp[m] = b
+            bmax = max(bmax, b)
+        bp[self._thumb_joints] = bmax
+        return bp
+
     def _emit(self, out: np.ndarray | None) -> np.ndarray:
         if out is None:
-            return self._q.copy()
-        out[:] = self._q
+            return self._y.copy()
+        out[:] = self._y
         return out
 
     # -- evaluation helpers (benchmarks, tests) ------------------------------------------------------

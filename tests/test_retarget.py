@@ -8,7 +8,13 @@ import pytest
 from teledex.hardware.errors import PresetError, RetargetInfeasible, TeledexError
 from teledex.retarget import costs
 from teledex.retarget.calibration import COUPLED_FINGERS, HandCalibration, template_calibration
-from teledex.retarget.hand import HandRetargeter, available_configs, load_hand_config, parse_hand_config
+from teledex.retarget.hand import (
+    HandRetargeter,
+    JointTracker,
+    available_configs,
+    load_hand_config,
+    parse_hand_config,
+)
 from teledex.retarget.keypoints import POSES, TIP_INDICES, HumanHandModel, pinch_pose, synthetic_clip
 from teledex.retarget.problem import CouplingIndex, HandKinematics, build_qp, residual_model
 
@@ -324,3 +330,64 @@ def yaml_config(name: str) -> dict:
 
     with open(load_hand_config(name).source, encoding="utf-8") as fh:
         return yaml.safe_load(fh)
+
+
+def _shift_lag(q: np.ndarray, ref: np.ndarray, max_lag: int = 6) -> int:
+    """The shift k minimising mean |q[t] - ref[t - k]|^2 (the bench's lag, whole frames)."""
+    errs = [float(np.mean((q[k:] - ref[: len(ref) - k]) ** 2)) for k in range(max_lag + 1)]
+    return int(np.argmin(errs))
+
+
+def _jerk(q: np.ndarray) -> float:
+    return float(np.abs(np.diff(q, n=3, axis=0)).mean())
+
+
+def test_joint_tracker_cuts_jitter_jerk_with_at_most_one_frame_of_lag() -> None:
+    rng = np.random.default_rng(21)
+    t = np.arange(300)
+    clean = np.stack([0.6 * np.sin(2 * np.pi * t / 60), 0.4 * np.sin(2 * np.pi * t / 45 + 1.0)], axis=1)
+    noisy = clean + rng.normal(scale=0.01, size=clean.shape)
+    lo, hi = np.full(2, -2.0), np.full(2, 2.0)
+    tr = JointTracker(0.6, lo, hi)
+    y = np.array([tr.update(x).copy() for x in noisy])
+    assert _jerk(y) < 0.5 * _jerk(noisy), (_jerk(y), _jerk(noisy))
+    assert _shift_lag(y, clean) <= 1
+    # the exponential filter of the public baseline reaches the jerk only with more lag
+    ema = np.empty_like(noisy)
+    ema[0] = noisy[0]
+    for i in range(1, len(noisy)):
+        ema[i] = ema[i - 1] + 0.2 * (noisy[i] - ema[i - 1])
+    assert _shift_lag(ema, clean) >= 3
+    # a ramp is followed without steady-state lag; the output stays in the limits
+    tr2 = JointTracker(0.6, lo, hi)
+    ramp = np.stack([0.01 * t, -0.01 * t], axis=1)[:150]
+    y2 = np.array([tr2.update(x).copy() for x in ramp])
+    assert np.allclose(y2[-1], ramp[-1], atol=1e-6)
+    assert ((y2 >= lo) & (y2 <= hi)).all()
+    # full bypass passes the input through
+    tr3 = JointTracker(0.6, lo, hi)
+    tr3.update(noisy[0])
+    assert np.allclose(tr3.update(noisy[1], bypass=np.ones(2)), noisy[1])
+    with pytest.raises(ValueError):
+        JointTracker(1.0, lo, hi)
+
+
+def test_output_tracker_lowers_retargeter_jerk_without_adding_more_than_a_frame_of_lag() -> None:
+    clip = synthetic_clip(150, noise_m=0.002, seed=5, keyframes=("open", "fist", "open", "flat"))
+    out = {}
+    for w in (0.0, 0.6):
+        rt = HandRetargeter("linkerhand_l20_right", tracker_w=w)
+        out[w] = np.array([rt.step(f) for f in clip])
+        assert (rt.tracker is None) == (w == 0.0)
+    assert _jerk(out[0.6]) < 0.6 * _jerk(out[0.0]), (_jerk(out[0.6]), _jerk(out[0.0]))
+    assert _shift_lag(out[0.6], out[0.0]) <= 1
+    # the QP's own state stays the unfiltered solution
+    rt = HandRetargeter("linkerhand_l20_right", tracker_w=0.6)
+    for f in clip[:20]:
+        rt.step(f)
+    assert not np.allclose(rt.q, rt.q_solution)
+    rt.reset()
+    assert np.array_equal(rt.q, rt.theta0)
+    d = yaml_config("linkerhand_l20_right")
+    with pytest.raises(PresetError, match="tracker_w"):
+        parse_hand_config({**d, "smoothing": {"tracker_w": 1.0}}, "x.yaml")

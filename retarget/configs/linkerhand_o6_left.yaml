@@ -26,6 +26,11 @@ tau: 0.84
 #   per-finger factors on beta: thumb-index / thumb-middle are the precision pinches, ring / pinky
 #   oppositions cost more fingertip error than they gain on this hand.
 coupling: {exclusive_m: 0.01, weight_index: 1.0, weight_middle: 0.3, weight_ring: 0.05, weight_pinky: 0.05}
-# smoothing: {speed_ref_m: 0.004, speed_alpha: 0.5}   # optional speed-adaptive a_smooth (off)
+# smoothing: output tracker (teledex.retarget.hand.JointTracker): a critically damped constant-velocity
+#   tracker on the joint angles, both poles at tracker_w; joints of a finger in an active pinch bypass it
+#   (min(1, pinch_bypass * beta_f)). Real-sequence trade-off on this family (bench/retarget.py docstring):
+#   larger tracker_w = less jerk, more lag and tip error; 0.7 keeps the lag under ~0.85 frames.
+#   Optional speed-adaptive a_smooth: speed_ref_m (e.g. 0.004), speed_alpha (0.5) (off: it did not help).
+smoothing: {tracker_w: 0.7, pinch_bypass: 1.0}
 solver: {max_iter: 2, tol_rad: 0.001, damping: 1.0e-9, trust_rad: 0.6}
 guard: {min_confidence: 0.5, fade_frames: 5}
