@@ -29,7 +29,7 @@ from teledex.operator_calibration import (
 from teledex.presets import load_preset
 from teledex.retarget.strategy import make_strategy
 
-SPEED = 6.0
+SPEED = 3.0  # sim clips play 3x faster; faster starves the capture of samples on a loaded 2-core CI machine
 
 
 class Scripted:
