@@ -80,7 +80,8 @@ def one_run(args: argparse.Namespace, out: Path) -> dict[str, float | str]:
     for src, hz in ep.source_rates_hz.items():
         row[f"rate {src} (Hz)"] = hz
     for src, per in ep.source_periods_ms.items():
-        row[f"period {src} median / p99 (ms)"] = f"{per['median_ms']:.2f} / {per['p99_ms']:.2f}"
+        row[f"sample interval {src} median (ms)"] = per["median_ms"]
+        row[f"sample interval {src} p99 (ms)"] = per["p99_ms"]
     for k in sorted(tele):
         if k.startswith("ts_") and not k.startswith("ts_cam"):
             d = np.abs(tele[k].astype(np.int64) - t) / MS
@@ -148,7 +149,7 @@ def main() -> None:
             nums = [float(v) for v in vals if isinstance(v, float)]
             cells = [f"{statistics.median(nums):.2f}"]
             if args.runs > 1:
-                low_is_bad = key.startswith(("rate", "sync", "control achieved", "camera")) and "skipped" not in key
+                low_is_bad = key.startswith(("rate", "sync", "control achieved", "frames")) or "fps" in key
                 cells.append(f"{(min(nums) if low_is_bad else max(nums)):.2f}")
         else:
             cells = [", ".join(str(v) for v in vals)] + ([""] if args.runs > 1 else [])
