@@ -7,7 +7,7 @@ from the camera exposure (median / p99 of |ts - t_ref|), dropped frames, camera 
 lag, exposure-to-delivery latency, and the time from "episode end" to "episode saved".
 Targets (issue 3): mean max_diff <= 5 ms, p99 <= 10 ms, 100 % valid at 100 ms in simulation.
 
-Usage: python bench/record.py [--duration 60] [--runs 1] [--assembly nearest|min_spread]
+Usage: python bench/record.py [--duration 60] [--runs 1] [--assembly min_spread|nearest]
        [--interpolate arm,hand] [--physics pybullet]
 """
 
@@ -107,7 +107,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="preset override dotted.path=value")
     ap.add_argument("--physics", default="pybullet", choices=["pybullet", "kinematic"])
     ap.add_argument("--interpolate", default="", help="comma-separated sources to interpolate (default: nearest)")
-    ap.add_argument("--assembly", default="nearest", choices=["nearest", "min_spread"])
+    ap.add_argument("--assembly", default="min_spread", choices=["min_spread", "nearest"])
     ap.add_argument("--warmup", type=float, default=1.0, help="teleop before the episode starts (s)")
     ap.add_argument("--out", type=Path, default=None, help="keep the recorded session here")
     args = ap.parse_args()

@@ -13,9 +13,12 @@
 * **recorder thread** - takes each frame of the reference camera (the first one), waits until
   every source that is still alive has a sample at or after the exposure time (at most
   ``assembly_wait_ms`` past it), assembles the frame through ``TimeSyncManager`` with the
-  exposure time as reference (nearest sample per source; the ``interpolate`` sources linearly
-  interpolated) and hands it to ``EpisodeWriter.add_frame`` (which only copies into the
-  encoder's shared-memory ring). qpos / qvel = arm + hand measured, action = arm + hand Applied.
+  exposure time as reference and hands it to ``EpisodeWriter.add_frame`` (which only copies
+  into the encoder's shared-memory ring). Per source the sample is one of the two around the
+  exposure (``MinSpreadSync``: the combination with the smallest stamp spread; or, with
+  ``assembly="nearest"``, the nearest one; ``interpolate`` sources linearly interpolated, both
+  brackets then count). The bundle always reports the true spread of the stamps used.
+  qpos / qvel = arm + hand measured, action = arm + hand Applied (the clamped command sent).
 * the caller's thread drives episodes: ``run_session`` (episode timer, reset with the robot
   holding, key commands, save / discard, errors).
 
@@ -73,10 +76,12 @@ class RecordOptions:
 
     ``freshness_s`` / ``tolerance_ms``: the sync checks. ``interpolate``: sources whose state is
     linearly interpolated to the exposure time (both bracketing stamps then count in max_diff);
-    default none - the nearest sample gives the smaller stamp spread. ``assembly``: "nearest"
-    (per source the sample nearest the exposure time) or "min_spread" (per source the sample
-    just before or just after the exposure, the combination with the smallest spread of all
-    stamps - every sample then lies within max_diff of the exposure). ``ring_capacity``:
+    default none - the raw samples give the smaller stamp spread. ``assembly``: "min_spread"
+    (default: per source the sample just before or just after the exposure - one of the two
+    nearest - in the combination with the smallest spread of all stamps, so every sample lies
+    within max_diff of the exposure) or "nearest" (per source the single nearest sample; with a
+    100 Hz action and a 120 Hz glove its spread cannot reach p99 <= 10 ms even with perfect
+    stamps). ``ring_capacity``:
     samples kept per source (2.5 s at 200 Hz). ``assembly_wait_ms``: how long past the exposure
     a frame may wait for late sources. ``operator_grace_s``: how long an operator device may
     be silent before it counts as vanished. ``camera_timeout_s``: same for the reference camera.
@@ -91,7 +96,7 @@ class RecordOptions:
     freshness_s: float = 1.0
     tolerance_ms: float = 100.0
     interpolate: tuple[str, ...] = ()
-    assembly: Literal["nearest", "min_spread"] = "nearest"
+    assembly: Literal["nearest", "min_spread"] = "min_spread"
     ring_capacity: int = 512
     sample_period_s: float = 0.001
     assembly_wait_ms: float = 60.0

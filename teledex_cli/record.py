@@ -209,7 +209,7 @@ def run_record(
     console: Console,
     operator_grace_s: float = 2.0,
     interactive: bool | None = None,
-    assembly: str = "nearest",
+    assembly: str = "min_spread",
 ) -> SessionResult:
     """Load, check, connect, record; returns the session result (errors are raised)."""
     from teledex.hardware.errors import PresetError
@@ -371,10 +371,10 @@ def register(app: typer.Typer) -> None:
             2.0, "--operator-grace-s", help="How long an operator device may go silent (robot holds) before the run stops."
         ),
         sync_assembly: str = typer.Option(
-            "nearest",
+            "min_spread",
             "--sync-assembly",
-            help="Frame assembly: 'nearest' sample per source to the camera exposure, or 'min_spread' "
-            "(the sample just before or after it, whichever combination has the smallest stamp spread).",
+            help="Frame assembly: 'min_spread' (per source the sample just before or after the camera "
+            "exposure, the combination with the smallest stamp spread) or 'nearest' (the nearest sample).",
         ),
         physics: str = typer.Option("pybullet", "--physics", hidden=True, help="sim plant: pybullet | kinematic"),
     ) -> None:

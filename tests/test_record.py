@@ -71,6 +71,7 @@ def test_record_two_episodes_end_to_end_then_resume(tmp_path: Path, capsys: pyte
     assert md["codec"]["codec"] == "libx264" and md["codec"]["pix_fmt"] == "yuv420p"
     assert md["camera_config"]["top"]["type"] == "sim" and md["preset"]["name"] == "piper_o6"
     assert md["sync"]["tolerance_ms"] == 100.0 and md["sync"]["reference"] == "cam_top"
+    assert md["sync"]["assembly"].startswith("min_spread")
     assert 2.5 < md["duration_s"] < 3.5 and md["timesteps"] == r.n_frames
     info = r.camera_info["top"]
     assert (info["width"], info["height"], info["serial"]) == (320, 240, "sim-top")
@@ -85,9 +86,10 @@ def test_record_two_episodes_end_to_end_then_resume(tmp_path: Path, capsys: pyte
     assert (np.diff(tele["t_ns"]) > 0).all()
     assert tele["qpos"].shape == (T, 13) and tele["action"].shape == (T, 13)
     assert tele["sync_is_valid"].all()
-    # every source's sample is the one nearest the exposure: within a few of its periods
+    # every source's sample is one of the two around the exposure, so within max_diff of it
     for s in ("arm", "hand", "leader", "glove", "action"):
-        assert np.median(np.abs(tele[f"ts_{s}"] - tele["t_ns"])) < 20 * MS, s
+        off_ms = np.abs(tele[f"ts_{s}"] - tele["t_ns"]) / MS
+        assert (off_ms <= tele["sync_max_diff_ms"] + 1e-3).all() and np.median(off_ms) < 20, s
     # the action is the applied (clamped) command: inside the joint limits and tracked by qpos
     pre = load_preset("piper_o6").preset
     feats = [registry.build(pre.arm, "arm").features, registry.build(pre.hand, "hand").features]
@@ -190,7 +192,7 @@ def test_session_keys_discard_rerecord_and_quit(tmp_path: Path) -> None:
     """The episode loop driven by commands (what the keys send), on a camera-less kinematic rig."""
     loaded = load_preset("piper_o6", ["arm.feedback_timeout_s=1.0", "hand.timeout_s=1.0"])
     p = loaded.preset
-    opts = RecordOptions(task="keys", episodes=3, episode_time_s=30.0, reset_time_s=30.0)
+    opts = RecordOptions(task="keys", episodes=3, episode_time_s=30.0, reset_time_s=30.0, assembly="nearest")
     cmds: queue.Queue[Any] = queue.Queue()
     events: list[tuple[str, Any]] = []
     with Rig(loaded, sim=True, physics="kinematic") as rig:
@@ -220,7 +222,7 @@ def test_session_keys_discard_rerecord_and_quit(tmp_path: Path) -> None:
     assert ep.name == "episode_000000"
     r = EpisodeReader(ep)
     assert r.n_frames >= 8 and r.metadata["recording"]["ended_by"] == "quit" and r.cameras == []
-    assert r.metadata["sync"]["reference"] == "timer"
+    assert r.metadata["sync"]["reference"] == "timer" and r.metadata["sync"]["assembly"].startswith("nearest")
     tele = r.telemetry
     assert {k for k in tele if k.startswith("ts_")} == {"ts_arm", "ts_hand", "ts_leader", "ts_glove", "ts_action"}
     assert tele["sync_is_valid"].all()
