@@ -882,8 +882,8 @@ class Recorder:
                 }
             )
         periods: dict[str, dict[str, float]] = {}
-        for src, d in self._intervals.items():
-            a = np.asarray(list(d), dtype=np.float64) / 1e6
+        for src, dq in self._intervals.items():
+            a = np.asarray(list(dq), dtype=np.float64) / 1e6
             if a.size > 2:
                 periods[src] = {
                     "median_ms": float(np.median(a)),
