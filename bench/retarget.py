@@ -33,7 +33,23 @@ in the hand configs). Linear causal filters cannot reach the anchor's jerk at <=
 white jitter the minimum-jerk FIR with a 1-frame DC delay passes 0.23 of the jerk, the anchor's
 exponential 0.12 (at 4 frames). Measured (jerk rad/s^3 / lag frames / tip err - best mm / pinch mm):
 
-    TRACKER_CURVE
+    tracker_w  a_accel   jerk  lag   tip-best  pinch   (anchor: jerk 254, lag 2.61, tip-best 5.95)
+    0 (off)    0         1141  0.38  0.93      1.57    (before: QP velocity term a_smooth 0.001 only)
+    0.5        0          763  0.65  1.27      1.48
+    0.6        0          633  0.83  1.59      1.45    <- shipped for L20 (L10 / O6: 0.7, lag ~0.8)
+    0.7        0          498  1.12  2.19      1.41
+    0.8        0          362  1.69  3.52      1.39
+    0          0.002      842  0.69  1.21      1.57    acceleration term in the QP instead
+    0          0.005      661  0.94  1.58      1.60
+    0          0.01       522  1.18  2.21      1.64
+    0.5        0.003      556  1.04  1.75      1.50    both
+
+    Also tried (offline, on the recorded QP output): a speed-adaptive tracker pole (more smoothing
+    when the finger is slow: at equal lag 4 % less jerk, not kept), a one-euro filter (jerk 319 at
+    1.5 frames), a causal median of 3 (lag 1.4), a_smooth 1e-4 plus a stronger tracker (worse at
+    equal lag), a minimum-jerk FIR with a 1-frame DC delay (jerk 375 at 1.37 frames). Without the
+    pinch bypass the tracker opens the pinches (w 0.6: 3.4 mm). The anchor's own tip error is
+    6 mm above the best: jerk <= anchor and tip error <= best + 1 mm exclude each other here.
 
 Clips: (a) synthetic (our human hand model going through open / fist / pinches / spread, with
 1.5 mm jitter; template calibration), or (b) ``--keypoints file.npy`` (T x 21 x 3, metres,
@@ -43,7 +59,7 @@ sequence).
 
 Usage: python bench/retarget.py [--keypoints F.npy] [--hands o6,l10,l20] [--side right]
                                 [--frames 600] [--fps 30] [--json out.json]
-                                [--tracker-w W] [--skip-vector-anchor]
+                                [--tracker-w W] [--a-accel A] [--skip-vector-anchor]
 """
 
 from __future__ import annotations
@@ -151,9 +167,9 @@ def sequence_calibration(model: str, kp: np.ndarray, human_side: str):
 
 def run_hand(
     model: str, kp: np.ndarray, fps: float, calib, console: Console, tracker_w: float | None = None,
-    with_vector_anchor: bool = True,
+    with_vector_anchor: bool = True, a_accel: float | None = None,
 ) -> dict[str, float]:
-    rt = HandRetargeter(model, calibration=calib, tracker_w=tracker_w)
+    rt = HandRetargeter(model, calibration=calib, tracker_w=tracker_w, a_accel=a_accel)
     n = len(kp)
     # warm up (imports, first QP init) on a few frames, then start over
     for f in kp[:5]:
@@ -227,6 +243,7 @@ def run_hand(
         "anchor_tip_err_mm": tip_err(anchor),
         "anchor_pinch_gap_mm": float(gaps_anchor.mean()) if gaps_anchor.size else float("nan"),
         "tracker_w": rt.tracker.w if rt.tracker is not None else 0.0,
+        "a_accel": rt.a_accel,
         "best_jerk": jerk(best, fps),
         "vector_anchor_jerk": jerk(vec_anchor, fps) if with_vector_anchor else float("nan"),
         "vector_anchor_lag_frames": lag_frames(vec_anchor, vec) if with_vector_anchor else float("nan"),
@@ -248,6 +265,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--tracker-w", type=float, default=None, help="override the output tracker pole (0 = off)")
+    ap.add_argument("--a-accel", type=float, default=None, help="override the acceleration smoothness weight (1/rad^2)")
     ap.add_argument("--skip-vector-anchor", action="store_true", help="skip the (slow) vector-cost anchor")
     args = ap.parse_args()
     console = Console(width=220)
@@ -273,7 +291,7 @@ def main() -> None:
             hs = human_side
         calib = sequence_calibration(model, frames, hs) if args.keypoints is not None else template_calibration(model, human_side=hs)
         console.print(f"{model}: running on {clip} ...", highlight=False)
-        results[model] = run_hand(model, frames, args.fps, calib, console, args.tracker_w, not args.skip_vector_anchor)
+        results[model] = run_hand(model, frames, args.fps, calib, console, args.tracker_w, not args.skip_vector_anchor, args.a_accel)
     t = Table(title=f"hand retargeting: {clip}")
     cols = [
         ("median ms", "median_ms", "{:.3f}"),

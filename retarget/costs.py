@@ -13,6 +13,9 @@ constraints, over the robot's actuated joints theta (rad):
   shrinks to contact (our reading of "coupling": the robot's fingertips are larger than the
   keypoint spacing of a touching human pinch, so copying the human gap would leave it open).
 * ``L_smooth = |theta - theta_prev|^2`` (rad^2).
+* optional (``smoothing.a_accel`` in the hand config, default off): ``L_accel = |theta - (2
+  theta(t-1) - theta(t-2))|^2`` (rad^2), the distance from the constant-velocity prediction: it
+  penalises changes of joint velocity (jerk) without pulling toward the past pose.
 
 The Gauss-Newton model of the cost around theta (used by :mod:`teledex.retarget.problem`) stacks
 the weighted residuals r(theta) and their Jacobian; these helpers evaluate the terms exactly.
@@ -64,6 +67,12 @@ def couple_cost(tips_robot_m: np.ndarray, r_human_m: np.ndarray, beta: np.ndarra
 def smooth_cost(q: np.ndarray, q_prev: np.ndarray) -> float:
     """L_smooth = |q - q_prev|^2 (rad^2)."""
     d = np.asarray(q) - np.asarray(q_prev)
+    return float(d @ d)
+
+
+def accel_cost(q: np.ndarray, q_prev: np.ndarray, q_prev2: np.ndarray) -> float:
+    """L_accel = |q - (2 q_prev - q_prev2)|^2 (rad^2)."""
+    d = np.asarray(q) - (2.0 * np.asarray(q_prev) - np.asarray(q_prev2))
     return float(d @ d)
 
 

@@ -145,7 +145,7 @@ _ALLOWED = {
 }  # fmt: skip
 _SOLVER_KEYS = {"max_iter", "tol_rad", "damping", "trust_rad", "qp_eps_abs"}
 _GUARD_KEYS = {"min_confidence", "fade_frames"}
-_SMOOTHING_KEYS = {"speed_ref_m", "speed_alpha", "tracker_w", "pinch_bypass"}
+_SMOOTHING_KEYS = {"speed_ref_m", "speed_alpha", "tracker_w", "pinch_bypass", "a_accel"}
 _COUPLING_KEYS = {"exclusive_m", "weight_index", "weight_middle", "weight_ring", "weight_pinky"}
 _WEIGHT_KEYS = {"a_align", "a_couple", "a_smooth"}
 
@@ -363,7 +363,7 @@ class HandRetargeter:
     template calibration of our synthetic average hand). The operator's hand side is the
     calibration's ``human_side``. Overrides of the config's weights: ``a_align``, ``a_couple``,
     ``a_smooth``, ``max_iter``, ``tracker_w`` (the output tracker's pole, 0 = off; see
-    :class:`JointTracker`).
+    :class:`JointTracker`), ``a_accel`` (the acceleration smoothness weight, 1/rad^2, 0 = off).
     """
 
     def __init__(
@@ -377,6 +377,7 @@ class HandRetargeter:
         a_smooth: float | None = None,
         max_iter: int | None = None,
         tracker_w: float | None = None,
+        a_accel: float | None = None,
     ) -> None:
         if config is None:
             cfg = load_hand_config(hand_model_name)
@@ -465,6 +466,10 @@ class HandRetargeter:
         self._thumb_joints = self._finger_of_joint == 0
         self._pinch_joints = [self._finger_of_joint == i + 1 for i in range(len(COUPLED_FINGERS))]
         self._y = np.zeros(self.kin.n)
+        # acceleration term a_accel |theta - (2 theta(t-1) - theta(t-2))|^2 (0 = off)
+        self.a_accel = float(cfg.smoothing.get("a_accel", 0.0)) if a_accel is None else float(a_accel)
+        self._q_prev2 = np.zeros(self.kin.n)
+        self._q_pred = np.zeros(self.kin.n)
         self._prev_targets = np.zeros((len(rows), 3))
         self._have_prev_targets = False
         self._speed = np.zeros(len(FINGERS))
@@ -488,6 +493,7 @@ class HandRetargeter:
         """Start over from ``q_rad`` (default: the calibration pose theta0); forget held keypoints."""
         self._q[:] = self.theta0 if q_rad is None else self.kin.clip(np.asarray(q_rad, dtype=np.float64))
         self._y[:] = self._q
+        self._q_prev2[:] = self._q
         if self.tracker is not None:
             self.tracker.reset()
         self._have_prev_targets = False
@@ -547,10 +553,16 @@ class HandRetargeter:
         targets = self.targets_for(clean)
         self._coupling_weights(clean, targets)
         a_smooth = self._smooth_weights(targets)
+        pred = None
+        if self.a_accel > 0.0:
+            pred = self._q_pred
+            np.multiply(self._q, 2.0, out=pred)
+            pred -= self._q_prev2
         q = self.solver.solve(
             self._q, self._q, targets, self._sqrt_w, self._r_human, self._sqrt_beta,
-            self.a_align, self.a_couple, a_smooth,
+            self.a_align, self.a_couple, a_smooth, q_pred=pred, a_accel=self.a_accel,
         )  # fmt: skip
+        self._q_prev2[:] = self._q
         self._q[:] = q
         if self.tracker is None:
             self._y[:] = q

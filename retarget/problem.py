@@ -11,8 +11,8 @@ positions and Jacobians at them and the targets, it fills the dense QP of one Ga
 
     min_dq  1/2 dq^T H dq + g^T dq    s.t.  l_box <= dq <= u_box
 
-with ``H = sum_i a_i J_i^T W_i J_i + (a_smooth + damping) I`` and ``g = sum_i a_i J_i^T W_i r_i
-+ a_smooth (q - q_prev)`` (the cost divided by 2; r_i the residuals, W_i their weights) and the
+with ``H = sum_i a_i J_i^T W_i J_i + (a_smooth + a_accel + damping) I`` and ``g = sum_i a_i J_i^T W_i r_i
++ a_smooth (q - q_prev) + a_accel (q - q_pred)`` (the acceleration term optional) (the cost divided by 2; r_i the residuals, W_i their weights) and the
 box ``max(lower - q, -trust) <= dq <= min(upper - q, trust)`` (joint limits, and a trust region).
 """
 
@@ -211,6 +211,7 @@ class QPBuffers:
     w_align: float = 0.0
     w_couple: float = 0.0
     w_smooth: float = 0.0
+    w_accel: float = 0.0
 
     def __post_init__(self) -> None:
         self.H = np.zeros((self.n, self.n))
@@ -316,6 +317,8 @@ def build_qp(
     damping: float = 1e-9,
     trust_rad: float = np.inf,
     out: QPBuffers | None = None,
+    q_pred: np.ndarray | None = None,
+    a_accel: float = 0.0,
 ) -> QPBuffers:
     """Fill the QP of one Gauss-Newton step at ``q`` (pure: no state besides ``out``).
 
@@ -323,7 +326,10 @@ def build_qp(
     (K, 3) the calibrated operator keypoints; ``A``, ``r0`` from :func:`residual_model`;
     ``a_smooth`` the smoothness weight (scalar, or (n,) per joint: ``sum_j a_j (q_j - q_prev_j)^2``);
     ``lower``/``upper`` (n,) joint limits (rad);
-    ``damping`` a Levenberg-Marquardt term; ``trust_rad`` a bound on each step component.
+    ``damping`` a Levenberg-Marquardt term; ``trust_rad`` a bound on each step component;
+    ``q_pred`` / ``a_accel``: the optional acceleration term ``a_accel |q - q_pred|^2`` with the
+    constant-velocity prediction ``q_pred = 2 theta(t-1) - theta(t-2)`` (penalises changes of
+    velocity, i.e. jerk-producing kinks, without pulling toward the past pose).
     """
     k = points_m.shape[0]
     n = q.shape[0]
@@ -353,6 +359,13 @@ def build_qp(
         b.w_smooth = float(a_smooth) * float(d @ d)
     d *= a_smooth
     b.g += d
+    b.w_accel = 0.0
+    if q_pred is not None and a_accel > 0.0:
+        np.subtract(q, q_pred, out=d)
+        b.w_accel = float(a_accel) * float(d @ d)
+        b.H.flat[:: n + 1] += a_accel
+        d *= a_accel
+        b.g += d
     np.subtract(lower, q, out=b.l_box)
     np.subtract(upper, q, out=b.u_box)
     if trust_rad < np.inf:

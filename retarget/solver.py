@@ -134,12 +134,15 @@ class GaussNewtonQP:
         a_smooth: float | np.ndarray,
         max_iter: int | None = None,
         tol_rad: float | None = None,
+        q_pred: np.ndarray | None = None,
+        a_accel: float = 0.0,
     ) -> np.ndarray:
         """Minimise the cost for one frame from ``q_init``; ``q_prev`` is theta(t-1) of L_smooth.
 
         ``targets_m`` (K, 3), ``sqrt_w`` (K,) alignment weights' roots, ``r_human_m`` (F, 3) /
         ``sqrt_beta`` (F,) the coupling targets and weights' roots (None or a_couple = 0: no
-        coupling). Returns the actuated angles (internal buffer).
+        coupling). ``q_pred`` / ``a_accel``: the optional acceleration term
+        (:func:`problem.build_qp`). Returns the actuated angles (internal buffer).
         """
         t0 = time.perf_counter()
         kin, b, info = self.kin, self.buf, self.info
@@ -163,7 +166,10 @@ class GaussNewtonQP:
             coupling_rows(targets_m, self.coupling, r_human_m, sqrt_beta, a_couple, A, r0)
         for _ in range(cap):
             P, J = kin.jacobians(q)
-            build_qp(q, q_prev, P, J, targets_m, A, r0, a_smooth, kin.lower, kin.upper, self.damping, self.trust_rad, b)
+            build_qp(
+                q, q_prev, P, J, targets_m, A, r0, a_smooth, kin.lower, kin.upper, self.damping, self.trust_rad, b,
+                q_pred, a_accel,
+            )  # fmt: skip
             dq = self._qp_solve(b)
             step = float(np.abs(dq, out=self._absdq).max())
             if not np.isfinite(step):
@@ -182,6 +188,6 @@ class GaussNewtonQP:
         info.l_couple = b.w_couple / a_couple if a_couple > 0 else 0.0
         a_s_mean = float(np.mean(a_smooth))
         info.l_smooth = b.w_smooth / a_s_mean if a_s_mean > 0 else 0.0
-        info.cost = b.w_align + b.w_couple + b.w_smooth
+        info.cost = b.w_align + b.w_couple + b.w_smooth + b.w_accel
         info.solve_time_s = time.perf_counter() - t0
         return q

@@ -391,3 +391,36 @@ def test_output_tracker_lowers_retargeter_jerk_without_adding_more_than_a_frame_
     d = yaml_config("linkerhand_l20_right")
     with pytest.raises(PresetError, match="tracker_w"):
         parse_hand_config({**d, "smoothing": {"tracker_w": 1.0}}, "x.yaml")
+
+
+def test_acceleration_term_is_in_the_gauss_newton_model_and_lowers_jerk() -> None:
+    model = "linkerhand_l10_right"
+    cfg = load_hand_config(model)
+    kin = HandKinematics(model, cfg.all_frames())
+    rng = np.random.default_rng(22)
+    q = _random_q(kin, rng)
+    q_prev = kin.clip(q + rng.normal(scale=0.05, size=kin.n))
+    q_pred = kin.clip(q + rng.normal(scale=0.05, size=kin.n))
+    targets = kin.positions(_random_q(kin, rng)).copy()
+    w = np.ones(kin.k)
+    s, acc = 1e-3, 5e-3
+    p, jac = kin.jacobians(q)
+    A, r0 = residual_model(targets, np.sqrt(w), None, None, None, 1.0, 0.0)
+
+    def cost(qq: np.ndarray) -> float:
+        pp = kin.positions(qq).copy()
+        return costs.align_cost(pp, targets, w) + s * costs.smooth_cost(qq, q_prev) + acc * costs.smooth_cost(qq, q_pred)
+
+    b = build_qp(q, q_prev, p, jac, targets, A, r0, s, kin.lower, kin.upper, damping=0.0, q_pred=q_pred, a_accel=acc)
+    assert b.w_align + b.w_smooth + b.w_accel == pytest.approx(cost(q), rel=1e-10)
+    grad = np.array([(cost(q + e) - cost(q - e)) / 2e-6 for e in np.eye(kin.n) * 1e-6])
+    assert np.allclose(2 * b.g, grad, rtol=1e-5, atol=1e-9)
+    assert np.linalg.eigvalsh(b.H).min() >= (s + acc) * 0.999
+    # end to end on a noisy synthetic clip: less jerk, at most a frame of extra lag
+    clip = synthetic_clip(150, noise_m=0.002, seed=6, keyframes=("open", "fist", "open", "flat"))
+    out = {}
+    for a in (0.0, 0.01):
+        rt = HandRetargeter(model, tracker_w=0.0, a_accel=a)
+        out[a] = np.array([rt.step(f) for f in clip])
+    assert _jerk(out[0.01]) < 0.8 * _jerk(out[0.0]), (_jerk(out[0.01]), _jerk(out[0.0]))
+    assert _shift_lag(out[0.01], out[0.0]) <= 1

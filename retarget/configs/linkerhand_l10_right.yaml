@@ -30,7 +30,9 @@ coupling: {exclusive_m: 0.01, weight_index: 1.0, weight_middle: 0.3, weight_ring
 #   tracker on the joint angles, both poles at tracker_w; joints of a finger in an active pinch bypass it
 #   (min(1, pinch_bypass * beta_f)). Real-sequence trade-off on this family (bench/retarget.py docstring):
 #   larger tracker_w = less jerk, more lag and tip error; 0.7 keeps the lag under ~0.85 frames.
-#   Optional speed-adaptive a_smooth: speed_ref_m (e.g. 0.004), speed_alpha (0.5) (off: it did not help).
+#   a_accel (1/rad^2, default 0): acceleration term |theta - (2 theta(t-1) - theta(t-2))|^2 in the QP; on the same
+#   curve as the tracker (slightly more jerk at equal lag), off. Optional speed-adaptive a_smooth:
+#   speed_ref_m (e.g. 0.004), speed_alpha (0.5), off.
 smoothing: {tracker_w: 0.7, pinch_bypass: 1.0}
 solver: {max_iter: 2, tol_rad: 0.001, damping: 1.0e-9, trust_rad: 0.6}
 guard: {min_confidence: 0.5, fade_frames: 5}
