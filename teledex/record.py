@@ -802,8 +802,15 @@ class Recorder:
                 + (f"; interpolated: {', '.join(sorted(self.sync.interpolate))}" if self.sync.interpolate else ""),
             },
             "action": {"kind": "applied command (clamped, as sent)", "joint_names": list(self.joint_names)},
-            "calibration": None,
+            "calibration": self._calibration_info(),
         }
+
+    def _calibration_info(self) -> Any:
+        info = getattr(self.rig, "calibration_info", None)
+        try:
+            return info() if callable(info) else None
+        except Exception:  # metadata must not stop a recording
+            return None
 
     def camera_specs(self) -> list[CameraSpec]:
         specs = []
