@@ -31,7 +31,6 @@ Nothing here prints; ``status()`` and the ``EpisodeResult`` records carry the fi
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import os
 import queue
@@ -50,7 +49,7 @@ from teledex.hardware.roles import Intent, JointState
 from teledex.presets.loader import LoadedPreset
 from teledex.presets.schema import to_plain
 from teledex.retarget.strategy import Strategy
-from teledex.storage.episode import CameraSpec, EpisodeWriter, episode_dir_name
+from teledex.storage.episode import CameraSpec, EpisodeWriter
 from teledex.storage.video import VideoSettings
 from teledex.sync.timesync import SampleBuffer, SyncBundle, TimeSyncManager
 from teledex.teleop import TeleopSession, TickResult
@@ -1131,11 +1130,3 @@ def run_session(
         if writer is not None:
             writer.discard()  # prepared for an episode that never started
     return SessionResult(session_dir=str(session_dir), episodes=results, error=error)
-
-
-def episode_name(index: int) -> str:
-    return episode_dir_name(index)
-
-
-def result_dict(res: EpisodeResult) -> dict[str, Any]:
-    return dataclasses.asdict(res)
