@@ -16,6 +16,7 @@ source both bracketing samples count. Nothing here synthesises a stamp.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -174,6 +175,26 @@ class SampleBuffer:
             j = int(cand[np.argmin(t[cand])])
             return int(t[j]), v[j]
 
+    def around(self, t_ref_ns: int) -> list[tuple[int, Any]]:
+        """[newest sample at or before ``t_ref_ns``, oldest at or after it] as (stamp, value);
+        one element when only one side exists or both are the same sample; [] when empty."""
+        t_ref = np.int64(t_ref_ns)
+        with self._lock:
+            t, v = self._snapshot()
+        if t.size == 0:
+            return []
+        out: list[tuple[int, Any]] = []
+        before = np.flatnonzero(t <= t_ref)
+        if before.size:
+            j = int(before[np.argmax(t[before])])
+            out.append((int(t[j]), v[j]))
+        after = np.flatnonzero(t >= t_ref)
+        if after.size:
+            j = int(after[np.argmin(t[after])])
+            if not out or int(t[j]) != out[0][0]:
+                out.append((int(t[j]), v[j]))
+        return out
+
     def interpolate(self, t_ref_ns: int) -> Interpolated | None:
         """The value linearly interpolated to ``t_ref_ns`` between the bracketing samples.
 
@@ -209,6 +230,13 @@ class TimeSyncManager:
     this makes it invalid (reason ``spread><tol>ms``). ``interpolate``: sources whose values
     (arrays, numbers or dataclasses of arrays such as ``JointState``) are interpolated to the
     reference time instead of taking the nearest sample. ``capacity``: ring size per source.
+
+    ``assembly`` picks the sample of each other source: ``"nearest"`` (the sample nearest the
+    reference time) or ``"min_spread"`` (per source the sample just before or just after the
+    reference, choosing the combination with the smallest spread of all stamps, the reference
+    included; ties: the combination closer to the reference). Sources in ``nearest_only`` (big
+    values such as camera frames) always take the nearest sample. Either way the bundle reports
+    the true spread of the stamps used.
     """
 
     def __init__(
@@ -219,7 +247,13 @@ class TimeSyncManager:
         interpolate: Iterable[str] = (),
         capacity: int = 64,
         clock: Callable[[], int] = now_ns,
+        assembly: str = "nearest",
+        nearest_only: Iterable[str] = (),
     ) -> None:
+        if assembly not in ("nearest", "min_spread"):
+            raise ValueError(f"TimeSyncManager: assembly must be 'nearest' or 'min_spread', not {assembly!r}")
+        self.assembly = assembly
+        self.nearest_only: frozenset[str] = frozenset(nearest_only)
         self.sources: tuple[str, ...] = tuple(sources)
         if not self.sources:
             raise ValueError("TimeSyncManager needs at least one source")
@@ -319,8 +353,8 @@ class TimeSyncManager:
         values: dict[str, Any] = {}
         stamps: dict[str, int] = {}
         brackets: dict[str, tuple[int, int]] = {}
-        reasons: list[str] = []
         missing: list[str] = []
+        choices: list[tuple[str, list[tuple[int, Any]]]] = []
         for s in self.sources:
             buf = self.buffers[s]
             if s in self.interpolate:
@@ -331,12 +365,47 @@ class TimeSyncManager:
                 values[s] = r.value
                 stamps[s] = r.lo_ns
                 brackets[s] = (r.lo_ns, r.hi_ns)
-            else:
-                n = buf.nearest(t_ref)
-                if n is None:
-                    missing.append(s)
-                    continue
-                stamps[s], values[s] = n
+                continue
+            cands = buf.around(t_ref) if self.assembly == "min_spread" and s not in self.nearest_only else []
+            if len(cands) > 1:
+                choices.append((s, cands))
+                continue
+            n = buf.nearest(t_ref)
+            if n is None:
+                missing.append(s)
+                continue
+            stamps[s], values[s] = n
+        if choices:
+            self._pick_min_spread(t_ref, choices, stamps, brackets, values)
+        return values, self._bundle(t_ref, stamps, brackets, missing)
+
+    @staticmethod
+    def _pick_min_spread(
+        t_ref: int,
+        choices: list[tuple[str, list[tuple[int, Any]]]],
+        stamps: dict[str, int],
+        brackets: dict[str, tuple[int, int]],
+        values: dict[str, Any],
+    ) -> None:
+        """Fill ``stamps``/``values`` for ``choices`` with the combination of smallest spread."""
+        fixed = [t_ref, *stamps.values(), *(h for _, h in brackets.values())]
+        lo_f, hi_f = min(fixed), max(fixed)
+        best: tuple[int, int, tuple[tuple[int, Any], ...]] | None = None
+        for combo in itertools.product(*(c for _, c in choices)):
+            ts = [t for t, _ in combo]
+            spread = max(hi_f, *ts) - min(lo_f, *ts)
+            dist = sum(abs(t - t_ref) for t in ts)
+            if best is None or (spread, dist) < (best[0], best[1]):
+                best = (spread, dist, combo)
+        assert best is not None
+        for (s, _), (t, v) in zip(choices, best[2], strict=True):
+            stamps[s], values[s] = t, v
+
+    def _bundle(
+        self, t_ref: int, stamps: dict[str, int], brackets: dict[str, tuple[int, int]], missing: list[str]
+    ) -> SyncBundle:
+        """Check freshness and consistency of the stamps used, count, and make the bundle."""
+        reasons: list[str] = []
         all_ns = list(stamps.values()) + [h for _, h in brackets.values()]
         max_diff_ms = (max(all_ns) - min(all_ns)) / 1e6 if all_ns else 0.0
         stale = []
@@ -366,7 +435,7 @@ class TimeSyncManager:
                 self.stale[s] += 1
             for s in missing:
                 self.missing[s] += 1
-        return values, bundle
+        return bundle
 
     def counters(self) -> dict[str, Any]:
         """Frame counters: frames, valid, success_rate, inconsistent, stale/missing per source."""
@@ -388,4 +457,5 @@ class TimeSyncManager:
             "tolerance_ms": self.tolerance_ms,
             "interpolate": sorted(self.interpolate),
             "sources": list(self.sources),
+            "assembly": self.assembly,
         }

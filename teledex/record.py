@@ -15,7 +15,7 @@
   ``assembly_wait_ms`` past it), assembles the frame through ``TimeSyncManager`` with the
   exposure time as reference and hands it to ``EpisodeWriter.add_frame`` (which only copies
   into the encoder's shared-memory ring). Per source the sample is one of the two around the
-  exposure (``MinSpreadSync``: the combination with the smallest stamp spread; or, with
+  exposure (``TimeSyncManager(assembly="min_spread")``: the combination with the smallest stamp spread; or, with
   ``assembly="nearest"``, the nearest one; ``interpolate`` sources linearly interpolated, both
   brackets then count). The bundle always reports the true spread of the stamps used.
   qpos / qvel = arm + hand measured, action = arm + hand Applied (the clamped command sent).
@@ -31,7 +31,6 @@ Nothing here prints; ``status()`` and the ``EpisodeResult`` records carry the fi
 
 from __future__ import annotations
 
-import itertools
 import os
 import queue
 import threading
@@ -57,7 +56,6 @@ from teledex.teleop import TeleopSession, TickResult
 __all__ = [
     "EpisodeResult",
     "LiveStatus",
-    "MinSpreadSync",
     "RecordOptions",
     "Recorder",
     "SessionResult",
@@ -324,119 +322,6 @@ class _EpisodeStats:
                 self.inconsistent += 1
 
 
-class BracketBuffer(SampleBuffer):
-    """A ``SampleBuffer`` that also returns the raw samples around a time (no interpolation)."""
-
-    def around(self, t_ref_ns: int) -> list[tuple[int, Any]]:
-        """[newest sample at or before ``t_ref_ns``, oldest at or after it] as (stamp, value);
-        one element when only one side exists or both are the same sample; [] when empty."""
-        t_ref = np.int64(t_ref_ns)
-        with self._lock:
-            t, v = self._snapshot()
-        if t.size == 0:
-            return []
-        out: list[tuple[int, Any]] = []
-        before = np.flatnonzero(t <= t_ref)
-        if before.size:
-            j = int(before[np.argmax(t[before])])
-            out.append((int(t[j]), v[j]))
-        after = np.flatnonzero(t >= t_ref)
-        if after.size:
-            j = int(after[np.argmin(t[after])])
-            if not out or int(t[j]) != out[0][0]:
-                out.append((int(t[j]), v[j]))
-        return out
-
-
-class MinSpreadSync(TimeSyncManager):
-    """``TimeSyncManager`` whose ``assemble`` picks, per non-interpolated source, the sample just
-    before or just after the reference time - whichever combination gives the smallest spread
-    of all stamps (the reference included; ties: the one closer to the reference). Sources in
-    ``nearest_only`` (big values such as camera frames) keep the plain nearest sample. Same
-    checks, counters and ``SyncBundle`` as the base class; the bundle's spread is the true one.
-    """
-
-    def __init__(self, *args: Any, nearest_only: tuple[str, ...] = (), **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.nearest_only = frozenset(nearest_only)
-        cap = int(kwargs.get("capacity", 64))
-        self.buffers = {s: BracketBuffer(cap, s) for s in self.sources}
-
-    def assemble(self, t_ref_ns: int) -> tuple[dict[str, Any], SyncBundle]:
-        t_ref = int(t_ref_ns)
-        values: dict[str, Any] = {}
-        stamps: dict[str, int] = {}
-        brackets: dict[str, tuple[int, int]] = {}
-        fixed: list[int] = [t_ref]
-        choices: list[tuple[str, list[tuple[int, Any]]]] = []
-        missing: list[str] = []
-        for s in self.sources:
-            buf = self.buffers[s]
-            if s in self.interpolate:
-                r = buf.interpolate(t_ref)
-                if r is None:
-                    missing.append(s)
-                    continue
-                values[s], stamps[s], brackets[s] = r.value, r.lo_ns, (r.lo_ns, r.hi_ns)
-                fixed.extend((r.lo_ns, r.hi_ns))
-                continue
-            if s in self.nearest_only:
-                n = buf.nearest(t_ref)
-                if n is None:
-                    missing.append(s)
-                    continue
-                stamps[s], values[s] = n
-                fixed.append(n[0])
-                continue
-            cands = buf.around(t_ref) if isinstance(buf, BracketBuffer) else []
-            if not cands:
-                n = buf.nearest(t_ref)
-                if n is None:
-                    missing.append(s)
-                    continue
-                cands = [n]
-            choices.append((s, cands))
-        lo_f, hi_f = min(fixed), max(fixed)
-        best: tuple[int, int, tuple[tuple[int, Any], ...]] | None = None
-        for combo in itertools.product(*(c for _, c in choices)):
-            ts = [t for t, _ in combo]
-            spread = max(hi_f, *ts) - min(lo_f, *ts) if ts else hi_f - lo_f
-            dist = sum(abs(t - t_ref) for t in ts)
-            if best is None or (spread, dist) < (best[0], best[1]):
-                best = (spread, dist, combo)
-        if best is not None:
-            for (s, _), (t, v) in zip(choices, best[2], strict=True):
-                stamps[s], values[s] = t, v
-        return values, self._bundle(t_ref, stamps, brackets, missing)
-
-    def _bundle(
-        self, t_ref: int, stamps: dict[str, int], brackets: dict[str, tuple[int, int]], missing: list[str]
-    ) -> SyncBundle:
-        all_ns = list(stamps.values()) + [h for _, h in brackets.values()]
-        max_diff_ms = (max(all_ns) - min(all_ns)) / 1e6 if all_ns else 0.0
-        stale = [s for s, t in stamps.items() if t_ref - t > self._freshness_ns]
-        reasons = [f"missing:{s}" for s in missing] + [f"stale:{s}" for s in stale]
-        inconsistent = max_diff_ms > self.tolerance_ms
-        if inconsistent:
-            reasons.append(self._spread_reason)
-        bundle = SyncBundle(
-            t_ref_ns=t_ref, is_valid=not reasons, max_diff_ms=float(max_diff_ms), stamps=stamps,
-            reasons=tuple(reasons), brackets=brackets,
-        )
-        with self._lock:
-            self.frames += 1
-            self.valid += int(bundle.is_valid)
-            self.inconsistent += int(inconsistent)
-            for s in stale:
-                self.stale[s] += 1
-            for s in missing:
-                self.missing[s] += 1
-        return bundle
-
-    def settings(self) -> dict[str, Any]:
-        return {**super().settings(), "assembly": "min_spread"}
-
-
 # -- the recorder --------------------------------------------------------------------------
 
 
@@ -486,14 +371,9 @@ class Recorder:
             interpolate=[s for s in options.interpolate if s in self.sources],
             capacity=options.ring_capacity,
         )
-        if options.assembly == "min_spread":
-            self.sync: TimeSyncManager = MinSpreadSync(
-                self.sources, nearest_only=tuple(self.cam_sources.values()), **sync_kw
-            )
-        elif options.assembly == "nearest":
-            self.sync = TimeSyncManager(self.sources, **sync_kw)
-        else:
-            raise ValueError(f"assembly must be 'nearest' or 'min_spread', not {options.assembly!r}")
+        self.sync = TimeSyncManager(
+            self.sources, assembly=options.assembly, nearest_only=tuple(self.cam_sources.values()), **sync_kw
+        )
         for n, src in self.cam_sources.items():  # images are big: keep only a short history
             fps = float(getattr(self.cameras[n], "fps", 30.0))
             self.sync.buffers[src] = SampleBuffer(max(4, int(fps)), src)

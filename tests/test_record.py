@@ -21,7 +21,6 @@ from teledex.hardware.errors import DeviceTimeout
 from teledex.hardware.rig import Rig
 from teledex.presets import load_preset
 from teledex.record import (
-    MinSpreadSync,
     Recorder,
     RecordOptions,
     _OperatorGuard,
@@ -164,7 +163,7 @@ def test_min_spread_assembly_never_wider_than_nearest() -> None:
     rng = np.random.default_rng(3)
     periods = {"a": 5.0, "b": 8.3, "c": 10.0, "d": 16.7}
     near = TimeSyncManager(["cam", *periods], capacity=512)
-    mins = MinSpreadSync(["cam", *periods], nearest_only=("cam",), capacity=512)
+    mins = TimeSyncManager(["cam", *periods], assembly="min_spread", nearest_only=("cam",), capacity=512)
     t0 = 10**12
     for s, p in periods.items():
         ph = rng.uniform(0, p)

@@ -64,9 +64,9 @@ def projection_intrinsics(view: str, width: int, height: int) -> dict[str, float
     """fx, fy, cx, cy (px) of sim camera ``view`` at ``width`` x ``height``, from the OpenGL
     projection matrix the renderer uses (column-major P: fx = P00 W/2, fy = P11 H/2,
     cx = W (1 - P20) / 2, cy = H (1 + P21) / 2)."""
-    import pybullet
+    from teledex.hardware.sim.world import CAMERAS, load_pybullet
 
-    from teledex.hardware.sim.world import CAMERAS
+    pybullet = load_pybullet()
 
     if view not in CAMERAS:
         raise ValueError(f"sim camera: unknown view {view!r} (known: {', '.join(CAMERAS)})")

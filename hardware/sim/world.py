@@ -146,6 +146,13 @@ def _quiet_c_stdout() -> Iterator[None]:
         os.close(devnull)
 
 
+def load_pybullet() -> Any:
+    """``import pybullet`` without its C-level build-time print reaching our stdout/stderr."""
+    with _quiet_c_stdout():
+        import pybullet
+    return pybullet
+
+
 class SimPlant:
     """A joint group of the world as a :class:`~teledex.hardware.sim.plant.JointPlant`.
 
@@ -200,9 +207,8 @@ class SimWorld:
         arm_model: str = "piper",
         arm_q0: np.ndarray | None = None,
     ) -> None:
-        with _quiet_c_stdout():  # pybullet's C code prints its build time and "argv[0]=" to stdout
-            import pybullet
-            from pybullet_utils import bullet_client
+        pybullet = load_pybullet()
+        from pybullet_utils import bullet_client
 
         if scene not in SCENE_LAYOUT:
             raise TeledexError(f"sim world: unknown scene {scene!r} (known: {', '.join(SCENES)})")
