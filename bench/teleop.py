@@ -15,6 +15,16 @@ from rich.console import Console
 from rich.table import Table
 
 from teledex.cli.teleop import run_teleop
+from teledex.sync.loop import RateLoop
+
+
+def loop_alone(rate_hz: float, seconds: float, spin_s: float) -> tuple[float, float]:
+    """Lateness median / p99 (us) of the bare rate loop (no work, no other threads)."""
+    loop = RateLoop(rate_hz, spin_s=spin_s)
+    for _ in range(int(rate_hz * seconds)):
+        loop.wait()
+    st = loop.stats()
+    return st.lateness_median_us, st.lateness_p99_us
 
 
 def main() -> None:
@@ -60,6 +70,14 @@ def main() -> None:
     for src in sorted({k for s in rows for k in s.rates_hz}):
         add(f"rate {src} (Hz)", [s.rates_hz.get(src, 0.0) for s in rows], "{:.1f}", "min")
     console.print(t)
+    bare = Table(title="the rate loop alone (100 Hz, 5 s, no work): wake lateness")
+    bare.add_column("mode")
+    bare.add_column("median (us)", justify="right")
+    bare.add_column("p99 (us)", justify="right")
+    for label, spin in (("plain sleep", 0.0), ("sleep, then spin the last 0.8 ms", 0.0008)):
+        med, p99 = loop_alone(100.0, 5.0, spin)
+        bare.add_row(label, f"{med:.1f}", f"{p99:.1f}")
+    console.print(bare)
 
 
 if __name__ == "__main__":
