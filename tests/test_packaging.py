@@ -36,7 +36,7 @@ def test_every_package_folder_is_listed_for_the_wheel() -> None:
     folders = _package_folders()
     missing = sorted(set(folders) - set(PACKAGES))
     assert not missing, f"package folders not in [tool.setuptools] packages: {missing}"
-    for name, path in folders.items():
+    for path in folders.values():
         assert (path / "py.typed").exists(), f"{path} has no py.typed"
 
 

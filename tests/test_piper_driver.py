@@ -314,9 +314,11 @@ def test_hold_keeps_measured_pose(arm: PiperArm, sim: PiperSimulator) -> None:
     held = arm.hold()
     assert not held.any_clamped
     assert np.all(np.abs(held.q - measured) < 0.06)  # the pose measured at hold time (one tick later)
-    np.testing.assert_allclose(sim.target, held.q, atol=1e-4)  # the sim got exactly that target
+    # the sim gets exactly that target (bounded wait: the sim thread may lag on a loaded machine)
+    assert wait_until(lambda: np.allclose(sim.target, held.q, atol=1e-4)), (sim.target, held.q)
+    assert wait_until(lambda: np.allclose(arm.read().q, held.q, atol=2e-3))  # and the arm settles there
     time.sleep(0.1)
-    np.testing.assert_allclose(arm.read().q, held.q, atol=2e-3)  # and the arm stays there
+    np.testing.assert_allclose(arm.read().q, held.q, atol=2e-3)  # and stays there
     assert sim.received_ids[pp.ID_QUICK_STOP] == 0
     assert sim.enabled and sim.power_cut_count == 0
     # the next send steps from the held pose

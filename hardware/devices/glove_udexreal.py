@@ -19,20 +19,16 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from teledex.hardware.base import DeviceBase
-from teledex.hardware.errors import DeviceTimeout, DeviceUnavailable
+from teledex.hardware.devices import udp_stream
+from teledex.hardware.devices.udp_stream import MAX_UDP_PAYLOAD, UdpIntentDevice
 from teledex.hardware.roles import Intent
 
 N_CHANNELS = 24
-MAX_UDP_PAYLOAD = 65507
 #: Glove angles beyond this magnitude (deg) cannot be a joint angle: the packet is rejected.
 MAX_ABS_DEG = 360.0
 LEFT_NAMES = tuple(f"l{i}" for i in range(N_CHANNELS))
@@ -48,14 +44,12 @@ def channel_names(side: str) -> tuple[str, ...]:
     raise ValueError(f"side must be 'left' or 'right', got {side!r}")
 
 
-class MalformedPacket(ValueError):
+class MalformedPacket(udp_stream.MalformedPacket):
     """A datagram that is not a valid glove packet. ``reason`` is a short machine-readable key:
     oversize, not_utf8, not_json, structure, duplicate_channel, missing_channel, wrong_type,
     non_finite, out_of_range, wrong_device."""
 
-    def __init__(self, reason: str, detail: str) -> None:
-        self.reason = reason
-        super().__init__(f"glove packet {reason}: {detail}")
+    label = "glove packet"
 
 
 class WrongDevice(MalformedPacket):
@@ -158,8 +152,10 @@ def parse_packet(data: bytes, max_bytes: int = MAX_UDP_PAYLOAD, device_name: str
     return _parse_device(name, doc[name])
 
 
-class UdexRealGlove(DeviceBase):
+class UdexRealGlove(UdpIntentDevice):
     """Operator device: the 24 glove channels (deg) of one hand from HandDriver's UDP stream.
+
+    Socket, receive thread, ``read()`` / ``wait_first()``: :class:`UdpIntentDevice`.
 
     ``read()`` returns the newest :class:`Intent` (``raw`` = 24 values in ``channel_names``
     order, ``t_capture_ns`` = our receive time, ``seq`` = packet Seq or our own count) or None
@@ -174,6 +170,9 @@ class UdexRealGlove(DeviceBase):
     ``seq_reset``.
     """
 
+    stream_label = "glove packet"
+    COUNTED_AS_IS = frozenset({"wrong_device"})
+
     def __init__(
         self,
         name: str = "glove",
@@ -185,126 +184,40 @@ class UdexRealGlove(DeviceBase):
         max_bytes: int = MAX_UDP_PAYLOAD,
         seq_reset_gap: int = 1000,
     ) -> None:
-        super().__init__(name)
+        super().__init__(name, host, port, side, timeout_s, max_bytes)
         self.channel_names = channel_names(side)
-        self.side = side
-        self.host = host
-        self.port = int(port)
         self.device_name = device_name
-        self.timeout_s = float(timeout_s)
-        self.max_bytes = int(max_bytes)
         self.seq_reset_gap = int(seq_reset_gap)
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._cond = threading.Condition()
-        self._latest: Intent | None = None
         self._last_seq: int | None = None
-        self._n_valid = 0
         self.last_packet: GlovePacket | None = None
 
-    def _open(self) -> None:
-        try:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.bind((self.host, self.port))
-        except OSError as e:
-            raise DeviceUnavailable(f"{self.name}: cannot bind UDP {self.host}:{self.port}: {e}") from e
-        sock.settimeout(0.05)
-        self._sock = sock
-        self.port = sock.getsockname()[1]
-        self._latest = None
+    def _reset_stream(self) -> None:
         self._last_seq = None
-        self._n_valid = 0
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._rx_loop, name=f"{self.name}-udp", daemon=True)
-        self._thread.start()
 
-    def _shutdown(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def _rx_loop(self) -> None:
-        sock = self._sock
-        assert sock is not None
-        while not self._stop.is_set():
-            try:
-                data, _addr = sock.recvfrom(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                if self._stop.is_set():
-                    return
-                self.count("rx_error")
-                time.sleep(0.01)
-                continue
-            t_ns = time.monotonic_ns()
-            self.count("rx")
-            try:
-                self._on_datagram(data, t_ns)
-            except WrongDevice:
-                self.count("wrong_device")
-            except MalformedPacket as e:
-                self.count("malformed")
-                self.count(f"malformed_{e.reason}")
-            except Exception:  # noqa: BLE001 - never let the receive thread die
-                self.count("malformed")
-                self.count("malformed_internal")
-
-    def _on_datagram(self, data: bytes, t_ns: int) -> None:
+    def on_datagram(self, data: bytes, t_rx_ns: int) -> Intent | None:
+        """Parse and accept one datagram received at ``t_rx_ns``; the new intent or None."""
         pkt = parse_packet(data, max_bytes=self.max_bytes, device_name=self.device_name)
         values = pkt.side(self.side)
         if values is None:
             self.count("missing_side")
-            return
+            return None
         with self._cond:
             if pkt.seq is not None and self._last_seq is not None and pkt.seq <= self._last_seq:
                 if self._last_seq - pkt.seq > self.seq_reset_gap:
                     self.count("seq_reset")
                 else:
                     self.count("out_of_order")
-                    return
+                    return None
             if pkt.seq is not None:
                 self._last_seq = pkt.seq
             self._n_valid += 1
-            self._latest = Intent(
-                t_capture_ns=t_ns,
+            intent = Intent(
+                t_capture_ns=t_rx_ns,
                 source=self.name,
                 raw=values,
                 seq=pkt.seq if pkt.seq is not None else self._n_valid,
             )
             self.last_packet = pkt
-            self._cond.notify_all()
+            self._publish(intent)
         self.count("valid")
-
-    def read(self) -> Intent | None:
-        """Newest intent, None before the first packet; DeviceTimeout if the stream stopped."""
-        self._require_connected()
-        with self._cond:
-            latest = self._latest
-        if latest is None:
-            return None
-        age_s = (time.monotonic_ns() - latest.t_capture_ns) * 1e-9
-        if age_s > self.timeout_s:
-            raise DeviceTimeout(
-                f"{self.name}: no valid glove packet on UDP {self.host}:{self.port} for {age_s:.3f} s "
-                f"(timeout {self.timeout_s:.3f} s)"
-            )
-        return latest
-
-    def wait_first(self, timeout_s: float = 2.0) -> Intent:
-        """Block until the first valid packet of our side arrives; DeviceTimeout otherwise."""
-        self._require_connected()
-        with self._cond:
-            ok = self._cond.wait_for(lambda: self._latest is not None, timeout=timeout_s)
-            latest = self._latest
-        if not ok or latest is None:
-            raise DeviceTimeout(
-                f"{self.name}: no valid {self.side}-hand glove packet on UDP {self.host}:{self.port} "
-                f"within {timeout_s:.2f} s (stats {self.stats()})"
-            )
-        return latest
+        return intent

@@ -51,21 +51,18 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from teledex.hardware.base import DeviceBase
-from teledex.hardware.errors import DeviceTimeout, DeviceUnavailable
+from teledex.hardware.devices import udp_stream
+from teledex.hardware.devices.udp_stream import UdpIntentDevice
 from teledex.hardware.roles import Intent
 from teledex.sync.clock import OffsetEstimator
 
 DEFAULT_PORT = 9763
-MAX_UDP_PAYLOAD = 65507
+MAX_UDP_PAYLOAD = udp_stream.MAX_UDP_PAYLOAD
 N_JOINTS = 26
 MAX_ABS_POS_M = 20.0  # a tracked joint this far from the origin is not a hand
 QUAT_NORM_TOL = 0.05
@@ -78,14 +75,12 @@ CONF_TRACKED, CONF_INFERRED = 1.0, 0.6
 HAND_KEYS = {"right": "rightHand", "left": "leftHand"}
 
 
-class MalformedPacket(ValueError):
+class MalformedPacket(udp_stream.MalformedPacket):
     """A datagram that is not a valid tracking packet. ``reason``: oversize, not_utf8, not_json,
     structure, wrong_function, wrong_type, non_finite, out_of_range, bad_count, bad_quaternion,
     bad_flags."""
 
-    def __init__(self, reason: str, detail: str) -> None:
-        self.reason = reason
-        super().__init__(f"VR tracking packet {reason}: {detail}")
+    label = "VR tracking packet"
 
 
 @dataclass(frozen=True)
@@ -334,7 +329,7 @@ def hand_keypoints(sample: HandSample) -> HandKeypoints:
 # The device.
 
 
-class VrOpenXRHand(DeviceBase):
+class VrOpenXRHand(UdpIntentDevice):
     """Operator device: one hand (``side``) + a clutch button from a headset's UDP tracking stream.
 
     ``clutch_controller`` / ``clutch_input`` pick the controller value used as the clutch
@@ -350,6 +345,8 @@ class VrOpenXRHand(DeviceBase):
     not tracked), ``invalid_joints`` (keypoints flagged invalid, summed), ``inferred_joints``.
     """
 
+    stream_label = "VR tracking packet"
+
     def __init__(
         self,
         name: str = "vr",
@@ -364,84 +361,25 @@ class VrOpenXRHand(DeviceBase):
         reset_gap: int = 1000,
         reset_gap_s: float = 1.0,
     ) -> None:
-        super().__init__(name)
         if side not in HAND_KEYS:
             raise ValueError(f"side must be 'left' or 'right', got {side!r}")
         if clutch_input not in ("grip", "trigger"):
             raise ValueError(f"clutch_input must be 'grip' or 'trigger', got {clutch_input!r}")
-        self.side = side
-        self.host = host
-        self.port = int(port)
-        self.timeout_s = float(timeout_s)
+        super().__init__(name, host, port, side, timeout_s, max_bytes)
         self.clutch_controller = clutch_controller or side
         self.clutch_input = clutch_input
         self.clutch_threshold = float(clutch_threshold)
-        self.max_bytes = int(max_bytes)
         self.reset_gap = int(reset_gap)
         self.reset_gap_ns = int(reset_gap_s * 1e9)
         self.clock = OffsetEstimator()
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._cond = threading.Condition()
-        self._latest: Intent | None = None
         self._last_seq: int | None = None
         self._last_ts: int | None = None
-        self._n_valid = 0
         self.last_packet: VrPacket | None = None
         self.head_pose: np.ndarray | None = None  # (4, 4) robot-style, newest
 
-    # -- lifecycle -----------------------------------------------------------------------------
-    def _open(self) -> None:
-        try:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.bind((self.host, self.port))
-        except OSError as e:
-            raise DeviceUnavailable(f"{self.name}: cannot bind UDP {self.host}:{self.port}: {e}") from e
-        sock.settimeout(0.05)
-        self._sock = sock
-        self.port = sock.getsockname()[1]
-        self._latest = None
+    def _reset_stream(self) -> None:
         self._last_seq = self._last_ts = None
-        self._n_valid = 0
         self.clock = OffsetEstimator()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._rx_loop, name=f"{self.name}-udp", daemon=True)
-        self._thread.start()
-
-    def _shutdown(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def _rx_loop(self) -> None:
-        sock = self._sock
-        assert sock is not None
-        while not self._stop.is_set():
-            try:
-                data, _addr = sock.recvfrom(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                if self._stop.is_set():
-                    return
-                self.count("rx_error")
-                time.sleep(0.01)
-                continue
-            t_ns = time.monotonic_ns()
-            self.count("rx")
-            try:
-                self.on_datagram(data, t_ns)
-            except MalformedPacket as e:
-                self.count("malformed")
-                self.count(f"malformed_{e.reason}")
-            except Exception:  # noqa: BLE001 - never let the receive thread die
-                self.count("malformed")
-                self.count("malformed_internal")
 
     # -- one datagram ----------------------------------------------------------------------------
     def _in_order(self, seq: int | None, ts: int | None) -> bool:
@@ -499,11 +437,10 @@ class VrOpenXRHand(DeviceBase):
                 seq=pkt.seq if pkt.seq is not None else self._n_valid,
                 confidence=hk.confidence,
             )
-            self._latest = intent
             self.last_packet = pkt
             if pkt.head_pose is not None:
                 self.head_pose = unity_pose_to_robot(pkt.head_pose)
-            self._cond.notify_all()
+            self._publish(intent)
         self.count("valid")
         if not hk.tracked:
             self.count("untracked")
@@ -517,34 +454,6 @@ class VrOpenXRHand(DeviceBase):
         return intent
 
     # -- reading ---------------------------------------------------------------------------------
-    def read(self) -> Intent | None:
-        """Newest intent, None before the first packet; DeviceTimeout if the stream stopped."""
-        self._require_connected()
-        with self._cond:
-            latest = self._latest
-        if latest is None:
-            return None
-        age_s = (time.monotonic_ns() - latest.t_capture_ns) * 1e-9
-        if age_s > self.timeout_s:
-            raise DeviceTimeout(
-                f"{self.name}: no valid VR tracking packet on UDP {self.host}:{self.port} for {age_s:.3f} s "
-                f"(timeout {self.timeout_s:.3f} s)"
-            )
-        return latest
-
-    def wait_first(self, timeout_s: float = 2.0) -> Intent:
-        """Block until the first valid packet carrying our hand; DeviceTimeout otherwise."""
-        self._require_connected()
-        with self._cond:
-            ok = self._cond.wait_for(lambda: self._latest is not None, timeout=timeout_s)
-            latest = self._latest
-        if not ok or latest is None:
-            raise DeviceTimeout(
-                f"{self.name}: no valid {self.side}-hand VR tracking packet on UDP {self.host}:{self.port} "
-                f"within {timeout_s:.2f} s (stats {self.stats()})"
-            )
-        return latest
-
     def wait_newer(self, seq: int, timeout_s: float = 1.0) -> Intent | None:
         """Block until an intent with a seq other than ``seq`` arrives (None on timeout)."""
         self._require_connected()

@@ -286,7 +286,8 @@ def export_hdf5(
                 raise
             data.attrs["total"] = int(sum(int(data[k].attrs["num_samples"]) for k in data if k.startswith("demo_")))
             md = eps[0].metadata
-            preset = md.get("preset") if isinstance(md.get("preset"), dict) else {}
+            raw_preset = md.get("preset")
+            preset: dict[str, Any] = raw_preset if isinstance(raw_preset, dict) else {}
             data.attrs["env_args"] = json.dumps(
                 {
                     "env_name": f"teledex_{preset.get('name', 'recording')}",

@@ -908,9 +908,10 @@ def _write(
                     arrays[k] = pa.array(defaults[k])
             table = pa.table(arrays)
             chunk, file = data.add(table)
-            ep_stats = {k: numeric_stats(cols[k] if k in cols else defaults[k]) for k in numeric_keys}
+            values = {k: np.asarray(cols[k] if k in cols else defaults[k]) for k in numeric_keys}
+            ep_stats = {k: numeric_stats(values[k]) for k in numeric_keys}
             for k in numeric_keys:
-                new_numeric[k].append(cols[k] if k in cols else defaults[k])
+                new_numeric[k].append(values[k])
             row: dict[str, Any] = {
                 "episode_index": e_idx,
                 "tasks": [ep.task],
