@@ -202,7 +202,9 @@ def test_device_counts_and_drops_bad_and_out_of_order_packets(clip) -> None:  # 
         _send(dev.port, b"{garbage")
         _send(dev.port, b"x" * 60000)
         _send(dev.port, encode_packet(fr, "left", seq=8))
-        assert _wait(lambda: dev.stats().get("rx", 0) >= 8)
+        # "rx" counts a datagram before it is parsed: wait until all eight have been handled
+        handled = ("valid", "out_of_order", "malformed", "missing_side")
+        assert _wait(lambda: sum(dev.stats().get(k, 0) for k in handled) >= 8)
         st = dev.stats()
         assert st["valid"] == 3 and st["out_of_order"] == 2
         assert st["malformed"] == 2 and st["malformed_not_json"] == 1 and st["malformed_oversize"] == 1
