@@ -16,17 +16,15 @@ whole clip again. ``pause()`` / ``resume()`` make the headset go silent.
 from __future__ import annotations
 
 import json
-import random
-import socket
 import threading
 import time
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 
 from teledex.hardware.devices.vr_openxr import HAND_KEYS, N_JOINTS
 from teledex.hardware.sim.keypoint_clips import KeypointClip
+from teledex.hardware.sim.udp_sender import PacedUdpSender
 
 
 def _pose_str(p: np.ndarray, q: np.ndarray) -> str:
@@ -75,8 +73,10 @@ def encode_packet(
     return json.dumps({"functionName": "Tracking", "value": inner}, separators=(",", ":")).encode("utf-8")
 
 
-class VrOpenXRSimulator:
+class VrOpenXRSimulator(PacedUdpSender):
     """Sends ``clip`` to ``host:port`` from a daemon thread; ``sent`` counts packets."""
+
+    thread_name = "vr-sim"
 
     def __init__(
         self,
@@ -91,71 +91,27 @@ class VrOpenXRSimulator:
         seed: int | None = 0,
         speed: float = 1.0,
     ) -> None:
-        if rate_hz <= 0:
-            raise ValueError("rate_hz must be > 0")
+        super().__init__(host, port, rate_hz, jitter_s, seed)
         if speed <= 0:
             raise ValueError("speed must be > 0")
         self.side = side or clip.side
         if self.side not in HAND_KEYS:
             raise ValueError(f"side must be 'left' or 'right', got {self.side!r}")
-        self.host = host
-        self.port = int(port)
         self.clip = clip
-        self.rate_hz = float(rate_hz)
-        self.jitter_s = float(jitter_s)
         self.clock_offset_ns = int(clock_offset_ns)
         self.speed = float(speed)
-        self._rng = random.Random(seed)
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._paused = threading.Event()
         self._lock = threading.Lock()
         self._window: tuple[float, float] | None = None
         self._t0 = time.monotonic() - float(start_s)
-        self.sent = 0
-        self.seq = 0
         self.segment: str | None = None
 
     # -- control ---------------------------------------------------------------------------------
-    def start(self) -> Self:
-        if self._thread is not None:
-            return self
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="vr-sim", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def pause(self) -> None:
-        self._paused.set()
-
-    def resume(self) -> None:
-        self._paused.clear()
-
     def cue(self, segment: str | None) -> None:
         """Play only ``segment`` (looping inside it) from its start; None: the whole clip."""
         with self._lock:
             self._window = None if segment is None else self.clip.segment(segment)
             self.segment = segment
             self._t0 = time.monotonic()
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.stop()
 
     def clip_time(self, now_s: float | None = None) -> float:
         """The clip time (s) being played at monotonic time ``now_s``."""
@@ -168,28 +124,9 @@ class VrOpenXRSimulator:
             return a + (el % max(b - a, 1e-6))
 
     def packet(self, now_s: float | None = None) -> bytes:
+        """The datagram for monotonic time ``now_s`` (default: now)."""
         frame = self.clip.sample(self.clip_time(now_s))
         return encode_packet(
             frame, self.side, seq=self.seq, timestamp_ns=time.monotonic_ns() + self.clock_offset_ns,
             radii_m=self.clip.radii_m,
         )
-
-    def _run(self) -> None:
-        sock = self._sock
-        assert sock is not None
-        period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if not self._paused.is_set():
-                try:
-                    sock.sendto(self.packet(now), (self.host, self.port))
-                    self.sent += 1
-                except OSError:
-                    pass  # nobody listening yet: keep going
-                self.seq += 1
-            next_t += period
-            if next_t < now - period:
-                next_t = now  # fell behind: do not burst
-            jitter = self._rng.uniform(-self.jitter_s, self.jitter_s) if self.jitter_s > 0 else 0.0
-            self._stop.wait(max(0.0, next_t + jitter - time.monotonic()))

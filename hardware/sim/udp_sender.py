@@ -1,0 +1,96 @@
+"""The sending side of a simulated UDP operator device: a paced daemon thread.
+
+A subclass builds one datagram in ``packet(now_s)`` (``now_s`` = ``time.monotonic()`` at the
+send); this base sends it to ``host:port`` at ~``rate_hz`` with a uniform send-time jitter of
++-``jitter_s``, counts ``sent`` and ``seq``, never bursts after falling behind, and offers
+``start()`` / ``stop()`` / ``pause()`` / ``resume()`` and context-manager use.
+"""
+
+from __future__ import annotations
+
+import random
+import socket
+import threading
+import time
+from types import TracebackType
+from typing import ClassVar, Self
+
+
+class PacedUdpSender:
+    thread_name: ClassVar[str] = "udp-sim"
+
+    def __init__(self, host: str, port: int, rate_hz: float, jitter_s: float, seed: int | None) -> None:
+        if rate_hz <= 0:
+            raise ValueError("rate_hz must be > 0")
+        self.host = host
+        self.port = int(port)
+        self.rate_hz = float(rate_hz)
+        self.jitter_s = float(jitter_s)
+        self._rng = random.Random(seed)
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._paused = threading.Event()
+        self.sent = 0
+        self.seq = 0
+
+    def packet(self, now_s: float) -> bytes:
+        """The datagram to send at monotonic time ``now_s`` (s); ``self.seq`` is its sequence number."""
+        raise NotImplementedError
+
+    def _on_start(self) -> None:
+        """Called by ``start()`` before the thread runs (e.g. to anchor the clip time)."""
+
+    def start(self) -> Self:
+        if self._thread is not None:
+            return self
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._stop.clear()
+        self._on_start()
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def pause(self) -> None:
+        """Stop sending (the device goes silent) until ``resume()``."""
+        self._paused.set()
+
+    def resume(self) -> None:
+        self._paused.clear()
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
+
+    def _run(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if not self._paused.is_set():
+                try:
+                    sock.sendto(self.packet(now), (self.host, self.port))
+                    self.sent += 1
+                except OSError:
+                    pass  # nobody listening yet (ICMP port unreachable): keep going
+                self.seq += 1
+            next_t += period
+            if next_t < now - period:
+                next_t = now  # fell behind: do not burst
+            jitter = self._rng.uniform(-self.jitter_s, self.jitter_s) if self.jitter_s > 0 else 0.0
+            self._stop.wait(max(0.0, next_t + jitter - time.monotonic()))
