@@ -47,20 +47,14 @@ def _root(
 
 
 def _register() -> None:
-    from teledex.cli import calibrate, export, presets, record, stubs, teleop
+    from teledex.cli import calibrate, export, presets, record, teleop, validate
 
-    presets.register(app)
-    teleop.register(app)
     calibrate.register(app)
+    teleop.register(app)
     record.register(app)
+    validate.register(app)
     export.register(app)
-    try:
-        from teledex.cli import validate
-    except ImportError:
-        validate = None  # type: ignore[assignment]
-    if validate is not None:
-        validate.register(app)
-    stubs.register(app, have_validate=validate is not None)
+    presets.register(app)
 
 
 def exit_code_for(exc: BaseException) -> int:
