@@ -18,13 +18,12 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Iterable
-from types import TracebackType
-from typing import Self
 
 import can
 import numpy as np
 
 from teledex.hardware.arms import piper_protocol as pp
+from teledex.hardware.sim.can_node import CanSimNode
 from teledex.hardware.sim.clips import Clip
 from teledex.hardware.sim.plant import JointPlant, KinematicPlant
 
@@ -35,7 +34,7 @@ _MOTION_IDS = frozenset((*pp.JOINT_CTRL_IDS, pp.ID_GRIPPER_CTRL))
 _GRIPPER = 6  # index of the gripper in the 7-vector
 
 
-class PiperSimulator:
+class PiperSimulator(CanSimNode):
     """A simulated Piper follower arm answering on ``channel``.
 
     ``plant`` has dof 7 (joint1..joint6 rad, gripper m) or dof 6 (then the gripper is an
@@ -57,8 +56,7 @@ class PiperSimulator:
     ) -> None:
         if feedback_hz <= 0 or lowspeed_hz <= 0:
             raise ValueError("PiperSimulator: feedback_hz and lowspeed_hz must be > 0")
-        self.channel = channel
-        self.interface = interface
+        super().__init__(channel, interface, f"piper-sim-{channel}")
         self.feedback_hz = float(feedback_hz)
         self.lowspeed_hz = float(lowspeed_hz)
         if plant is None:
@@ -74,9 +72,6 @@ class PiperSimulator:
         self._tol = np.array([reach_tol_rad] * 6 + [reach_tol_m])
 
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._bus: can.BusABC | None = None
         self._silent = False
 
         # arm state (guarded by _lock)
@@ -100,33 +95,6 @@ class PiperSimulator:
         self.limit_violations = 0
         #: the last raw joint targets received (0.001 deg, before clamping), per joint 1..6
         self.last_raw_targets_mdeg: list[int | None] = [None] * 6
-
-    # -- lifecycle -------------------------------------------------------------------------
-    def start(self) -> None:
-        if self._thread is not None:
-            return
-        self._bus = can.Bus(interface=self.interface, channel=self.channel)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"piper-sim-{self.channel}", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
-
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.stop()
 
     def silence(self) -> None:
         """Stop all feedback (the arm looks dead); commands are still processed."""
@@ -417,7 +385,7 @@ class PiperSimulator:
                 self.counters["feedback_error"] += 1
 
 
-class PiperLeaderSimulator:
+class PiperLeaderSimulator(CanSimNode):
     """A simulated Piper leader arm playing ``clip`` (looping) as control frames.
 
     ``clip`` channels must include joint1..joint6 (rad) and gripper (m). Each cycle at
@@ -431,16 +399,12 @@ class PiperLeaderSimulator:
         missing = [n for n in pp.PIPER_JOINT_NAMES if n not in clip.names]
         if missing:
             raise ValueError(f"PiperLeaderSimulator: clip {clip.name!r} lacks channels {missing}")
-        self.channel = channel
-        self.interface = interface
+        super().__init__(channel, interface, f"piper-leader-sim-{channel}")
         self.clip = clip
         self.rate_hz = float(rate_hz)
         self._idx = [clip.names.index(n) for n in pp.PIPER_JOINT_NAMES]
         self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._silent = False
-        self._thread: threading.Thread | None = None
-        self._bus: can.BusABC | None = None
         self._t0 = 0.0
         self.cycles = 0
         self.counters: Counter[str] = Counter()
@@ -448,34 +412,8 @@ class PiperLeaderSimulator:
         self.last_sent: np.ndarray | None = None
         self.history: deque[np.ndarray] = deque(maxlen=2000)
 
-    def start(self) -> None:
-        if self._thread is not None:
-            return
-        self._bus = can.Bus(interface=self.interface, channel=self.channel)
-        self._stop.clear()
+    def _on_start(self) -> None:
         self._t0 = time.monotonic()
-        self._thread = threading.Thread(
-            target=self._run, name=f"piper-leader-sim-{self.channel}", daemon=True
-        )
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
-
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.stop()
 
     def silence(self) -> None:
         with self._lock:

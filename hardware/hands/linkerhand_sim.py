@@ -24,8 +24,6 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
-from types import TracebackType
-from typing import Self
 
 import can
 import numpy as np
@@ -44,12 +42,13 @@ from teledex.hardware.hands.linkerhand_protocol import (
     raw_to_rad,
     scatter,
 )
+from teledex.hardware.sim.can_node import CanSimNode
 from teledex.hardware.sim.plant import JointPlant, KinematicPlant
 
 _TICK_S = 0.005
 
 
-class LinkerHandSimulator:
+class LinkerHandSimulator(CanSimNode):
     """Simulated LinkerHand answering on its CAN ID (0x27 right / 0x28 left).
 
     ``plant`` is driven in rad; default a :class:`KinematicPlant` starting at the open pose
@@ -70,8 +69,7 @@ class LinkerHandSimulator:
         temperature_degC: float = 35.0,
     ) -> None:
         self.spec = get_spec(model, side)
-        self.channel = channel
-        self.interface = interface
+        super().__init__(channel, interface, f"linkerhand-sim-{self.spec.id_hex}")
         self.speed_raw_per_s = float(speed_raw_per_s)
         n = self.spec.dof
         open_raw = np.full(n, RAW_MAX, dtype=np.uint8)
@@ -98,9 +96,6 @@ class LinkerHandSimulator:
         )
         self._lock = threading.Lock()
         self._silenced = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._bus: can.BusABC | None = None
         self._t_last_ns = time.monotonic_ns()
         self.counts: Counter[str] = Counter()
         # Which set-groups / read-groups exist per command byte.
@@ -110,32 +105,8 @@ class LinkerHandSimulator:
         self._read_groups: dict[int, FrameGroup] = {g.cmd: g for g in self.spec.position_read}
 
     # -- lifecycle ---------------------------------------------------------------------------
-    def start(self) -> Self:
-        if self._thread is not None:
-            return self
-        self._bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
-        self._stop.clear()
+    def _on_start(self) -> None:
         self._t_last_ns = time.monotonic_ns()
-        self._thread = threading.Thread(target=self._run, name=f"linkerhand-sim-{self.spec.id_hex}", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.stop()
 
     # -- test hooks --------------------------------------------------------------------------
     def silence(self) -> None:
