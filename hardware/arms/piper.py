@@ -57,16 +57,20 @@ def open_can_bus(device: str, interface: str, channel: str, bitrate: int) -> can
 
 
 class CanReceiver:
-    """Daemon thread calling ``on_frame(msg, t_rx_ns)`` for every frame read from ``bus``.
+    """Daemon thread that screens every frame read from ``bus`` and hands standard data frames
+    to ``on_frame(arbitration_id, data, t_rx_ns)``.
 
-    Exceptions from ``on_frame`` are passed to ``on_error(kind)`` and never end the thread. A
-    bus that keeps failing (``max_errors`` consecutive errors) ends the thread with ``error`` set.
+    Counted through ``on_error(kind)`` (the device's ``count``): ``frames_rx`` for every frame,
+    ``error_frame``, ``unknown_id`` for remote / extended frames, ``malformed`` when
+    ``on_frame`` raises a ``ValueError`` (the codecs' ``MalformedFrame``), ``handler_error`` for
+    any other exception - none of which ends the thread. A bus that keeps failing
+    (``max_errors`` consecutive errors) ends the thread with ``error`` set.
     """
 
     def __init__(
         self,
         bus: can.BusABC,
-        on_frame: Callable[[can.Message, int], None],
+        on_frame: Callable[[int, bytes, int], None],
         on_error: Callable[[str], None],
         name: str,
         max_errors: int = 50,
@@ -110,8 +114,17 @@ class CanReceiver:
             if msg is None:
                 continue
             t_ns = time.monotonic_ns()
+            self._on_error("frames_rx")
+            if msg.is_error_frame:
+                self._on_error("error_frame")
+                continue
+            if msg.is_remote_frame or msg.is_extended_id:
+                self._on_error("unknown_id")
+                continue
             try:
-                self._on_frame(msg, t_ns)
+                self._on_frame(msg.arbitration_id, bytes(msg.data), t_ns)
+            except ValueError:  # a malformed frame is counted and ignored
+                self._on_error("malformed")
             except Exception:  # a bad frame must never end the receive thread
                 self._on_error("handler_error")
 
@@ -277,37 +290,26 @@ class PiperArm(DeviceBase):
             time.sleep(_ENABLE_PERIOD_S)
 
     # -- receive side ----------------------------------------------------------------------
-    def _on_frame(self, msg: can.Message, t_ns: int) -> None:
-        self.count("frames_rx")
-        if msg.is_error_frame:
-            self.count("error_frame")
-            return
-        if msg.is_remote_frame or msg.is_extended_id:
+    def _on_frame(self, cid: int, data: bytes, t_ns: int) -> None:
+        """One standard data frame (screened by CanReceiver); codec errors propagate as malformed."""
+        if cid in pp.JOINT_FB_IDS:
+            self._on_joint_pair(pp.joint_pair_index(cid), pp.decode_joint_pair(cid, data), t_ns)
+        elif cid == pp.ID_GRIPPER_FB:
+            self._on_gripper(pp.decode_gripper_feedback(data), t_ns)
+        elif cid == pp.ID_STATUS:
+            st = pp.decode_status(data)
+            with self._state_lock:
+                self._status = st
+                self._fb_frames += 1
+        elif pp.ID_LOWSPD_FIRST <= cid <= pp.ID_LOWSPD_LAST:
+            ls = pp.decode_lowspeed(cid, data)
+            with self._state_lock:
+                self._lowspd[ls.motor - 1] = ls
+                self._fb_frames += 1
+        elif cid in KNOWN_UNUSED_IDS:
+            self.count("ignored_id")
+        else:
             self.count("unknown_id")
-            return
-        cid = msg.arbitration_id
-        data = bytes(msg.data)
-        try:
-            if cid in pp.JOINT_FB_IDS:
-                self._on_joint_pair(pp.joint_pair_index(cid), pp.decode_joint_pair(cid, data), t_ns)
-            elif cid == pp.ID_GRIPPER_FB:
-                self._on_gripper(pp.decode_gripper_feedback(data), t_ns)
-            elif cid == pp.ID_STATUS:
-                st = pp.decode_status(data)
-                with self._state_lock:
-                    self._status = st
-                    self._fb_frames += 1
-            elif pp.ID_LOWSPD_FIRST <= cid <= pp.ID_LOWSPD_LAST:
-                ls = pp.decode_lowspeed(cid, data)
-                with self._state_lock:
-                    self._lowspd[ls.motor - 1] = ls
-                    self._fb_frames += 1
-            elif cid in KNOWN_UNUSED_IDS:
-                self.count("ignored_id")
-            else:
-                self.count("unknown_id")
-        except pp.MalformedFrame:
-            self.count("malformed")
 
     def _on_joint_pair(self, k: int, raw: tuple[int, int], t_ns: int) -> None:
         with self._state_lock:

@@ -99,33 +99,22 @@ class PiperLeaderDevice(DeviceBase):
             self._bus = None
 
     # -- receive side ----------------------------------------------------------------------
-    def _on_frame(self, msg: can.Message, t_ns: int) -> None:
-        self.count("frames_rx")
-        if msg.is_error_frame:
-            self.count("error_frame")
-            return
-        if msg.is_remote_frame or msg.is_extended_id:
+    def _on_frame(self, cid: int, data: bytes, t_ns: int) -> None:
+        """One standard data frame (screened by CanReceiver); codec errors propagate as malformed."""
+        if cid in pp.JOINT_CTRL_IDS:
+            raw = pp.decode_joint_pair(cid, data)
+            with self._state_lock:
+                self._pending[pp.joint_pair_index(cid)] = (raw, t_ns)
+                self._try_complete(t_ns)
+        elif cid == pp.ID_GRIPPER_CTRL:
+            g = pp.decode_gripper_ctrl(data)
+            with self._state_lock:
+                self._pending_grip = (g.stroke_um, t_ns)
+                self._try_complete(t_ns)
+        elif cid in _KNOWN_UNUSED_IDS:
+            self.count("ignored_id")
+        else:
             self.count("unknown_id")
-            return
-        cid = msg.arbitration_id
-        data = bytes(msg.data)
-        try:
-            if cid in pp.JOINT_CTRL_IDS:
-                raw = pp.decode_joint_pair(cid, data)
-                with self._state_lock:
-                    self._pending[pp.joint_pair_index(cid)] = (raw, t_ns)
-                    self._try_complete(t_ns)
-            elif cid == pp.ID_GRIPPER_CTRL:
-                g = pp.decode_gripper_ctrl(data)
-                with self._state_lock:
-                    self._pending_grip = (g.stroke_um, t_ns)
-                    self._try_complete(t_ns)
-            elif cid in _KNOWN_UNUSED_IDS:
-                self.count("ignored_id")
-            else:
-                self.count("unknown_id")
-        except pp.MalformedFrame:
-            self.count("malformed")
 
     def _try_complete(self, t_ns: int) -> None:
         """Called with the lock held: publish an Intent when a full set has arrived."""
