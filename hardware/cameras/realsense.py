@@ -15,20 +15,19 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
 
-from teledex.hardware.base import DeviceBase
-from teledex.hardware.errors import DeviceInitError, DeviceTimeout, DeviceUnavailable
+from teledex.hardware.cameras.base import CameraBase
+from teledex.hardware.errors import DeviceInitError, DeviceUnavailable
 from teledex.hardware.roles import Frame
 from teledex.sync.clock import OffsetEstimator
 
 __all__ = ["RealSenseCamera"]
 
 
-class RealSenseCamera(DeviceBase):
+class RealSenseCamera(CameraBase):
     """One RealSense colour stream (``width`` x ``height`` rgb8 @ ``fps``), optional aligned depth.
 
     ``serial`` picks the device (None: the first one). ``timeout_s``: the largest frame age
@@ -46,25 +45,18 @@ class RealSenseCamera(DeviceBase):
         depth: bool = False,
         timeout_s: float = 1.0,
     ) -> None:
-        super().__init__(name)
+        super().__init__(name, fps, timeout_s)
         self.model = model
         self.serial = serial or ""
         self.width = int(width)
         self.height = int(height)
-        self.fps = float(fps)
         self.depth = bool(depth)
-        self.timeout_s = float(timeout_s)
         self.frame_id = f"cam_{name}_optical_frame"
         self._rs: Any = None
         self._pipe: Any = None
         self._align: Any = None
         self._intr: dict[str, Any] | None = None
         self._offset = OffsetEstimator(window=512)
-        self._cond = threading.Condition()
-        self._latest: Frame | None = None
-        self._last_rx_ns = 0
-        self._last_number: int | None = None
-        self._deliveries: deque[int] = deque(maxlen=int(self.fps * 4) + 8)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -155,15 +147,7 @@ class RealSenseCamera(DeviceBase):
             except Exception:  # never let a bad frame end the thread
                 self.count("malformed")
                 continue
-            with self._cond:
-                if self._last_number is not None and number > self._last_number + 1:
-                    self.count("gaps_seen", number - self._last_number - 1)
-                self._last_number = number
-                self._latest = Frame(rgb=rgb, t_capture_ns=t_cap, seq=number, depth=depth)
-                self._last_rx_ns = t_rx
-                self._deliveries.append(t_rx)
-                self._cond.notify_all()
-            self.count("frames")
+            self._deliver(Frame(rgb=rgb, t_capture_ns=t_cap, seq=number, depth=depth), t_rx)
 
     # -- Camera API --------------------------------------------------------------------------
     def intrinsics(self) -> dict[str, float]:
@@ -186,42 +170,8 @@ class RealSenseCamera(DeviceBase):
             "frame_id": self.frame_id,
         }
 
-    def read_latest(self) -> Frame | None:
-        self._require_connected()
-        with self._cond:
-            f, last = self._latest, self._last_rx_ns
-        if f is not None and (time.monotonic_ns() - last) / 1e9 > self.timeout_s:
-            raise DeviceTimeout(
-                f"camera {self.name}: no frame from RealSense {self.serial or self.model} for "
-                f"{(time.monotonic_ns() - last) / 1e9:.3f} s (timeout {self.timeout_s:g} s)"
-            )
-        return f
-
-    def wait_frame(self, after_seq: int | None, timeout_s: float) -> Frame | None:
-        self._require_connected()
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                f = self._latest
-                if f is not None and (after_seq is None or f.seq > after_seq):
-                    return f
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-
-    def wait_first(self, timeout_s: float = 5.0) -> Frame:
-        f = self.wait_frame(None, timeout_s)
-        if f is None:
-            raise DeviceTimeout(f"camera {self.name}: no frame from RealSense {self.serial or self.model} within {timeout_s:g} s")
-        return f
-
-    def measured_fps(self) -> float:
-        with self._cond:
-            d = list(self._deliveries)
-        if len(d) < 2 or d[-1] == d[0]:
-            return 0.0
-        return (len(d) - 1) * 1e9 / (d[-1] - d[0])
+    def _describe(self) -> str:
+        return f"RealSense {self.serial or self.model}"
 
     def latency_ms(self) -> dict[str, float]:
         return {}

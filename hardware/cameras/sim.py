@@ -39,8 +39,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from teledex.hardware.base import DeviceBase
-from teledex.hardware.errors import DeviceInitError, DeviceTimeout, DeviceUnavailable
+from teledex.hardware.cameras.base import CameraBase
+from teledex.hardware.errors import DeviceInitError, DeviceUnavailable
 from teledex.hardware.roles import Frame
 
 __all__ = ["SimCamera", "SimFrame", "Snapshot", "apply_snapshot", "projection_intrinsics", "world_snapshot"]
@@ -168,7 +168,7 @@ def _camera_main(cfg: dict[str, Any], ring: Any, req: Any, res: Any) -> None:
         world.close()
 
 
-class SimCamera(DeviceBase):
+class SimCamera(CameraBase):
     """Simulated colour camera ``name`` looking from world camera ``view`` (see module docstring).
 
     ``snapshot``: callable returning the main world's state (:data:`Snapshot`); None renders the
@@ -205,15 +205,14 @@ class SimCamera(DeviceBase):
         mp_context: str = "spawn",
         nice: int = 10,
     ) -> None:
-        super().__init__(name)
         if width <= 0 or height <= 0 or fps <= 0:
             raise ValueError(f"camera {name!r}: bad size/fps {width}x{height}@{fps}")
+        super().__init__(name, fps, timeout_s)
         if not 1 <= max_in_flight <= _N_SLOTS - 1:
             raise ValueError(f"camera {name!r}: max_in_flight must be 1..{_N_SLOTS - 1}")
         self.view = view
         self.width = int(width)
         self.height = int(height)
-        self.fps = float(fps)
         self.serial = f"sim-{view}"
         self.frame_id = f"cam_{name}_optical_frame"
         self.snapshot = snapshot
@@ -223,14 +222,11 @@ class SimCamera(DeviceBase):
         self.faults = tuple(f for f in faults if getattr(f, "source", "camera") == "camera")
         self.fault_clock = fault_clock
         self.max_in_flight = int(max_in_flight)
-        self.timeout_s = float(timeout_s)
         self.start_timeout_s = float(start_timeout_s)
         self.mp_context = mp_context
         self.nice = int(nice)
         self._rng = random.Random(seed)
         self._intr = projection_intrinsics(view, self.width, self.height)
-        self._cond = threading.Condition()
-        self._latest: SimFrame | None = None
         self._in_flight = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -240,8 +236,6 @@ class SimCamera(DeviceBase):
         self._frames: np.ndarray | None = None
         self._latency_ms: deque[float] = deque(maxlen=2000)
         self._render_ms: deque[float] = deque(maxlen=2000)
-        self._deliveries: deque[int] = deque(maxlen=int(self.fps * 4) + 8)
-        self._last_seq_delivered: int | None = None
 
     # -- description (known without connecting) -------------------------------------------
     def intrinsics(self) -> dict[str, float]:
@@ -307,10 +301,9 @@ class SimCamera(DeviceBase):
             self._kill()
             raise
         self._stop.clear()
+        self._reset_frames()
         with self._cond:
-            self._latest = None
             self._in_flight = 0
-            self._last_seq_delivered = None
         self._threads = [
             threading.Thread(target=self._rx_loop, name=f"{self.name}-simcam-rx", daemon=True),
             threading.Thread(target=self._expose_loop, name=f"{self.name}-simcam-expose", daemon=True),
@@ -403,16 +396,8 @@ class SimCamera(DeviceBase):
             frame = SimFrame(
                 rgb=rgb, t_capture_ns=int(t_cap), seq=int(seq), t_delivered_ns=t_del, render_ms=(t_done - t_start) / 1e6
             )
-            with self._cond:
-                prev = self._last_seq_delivered
-                if prev is not None and seq > prev + 1:
-                    self.count("gaps_seen", int(seq - prev - 1))
-                self._last_seq_delivered = int(seq)
-                self._latest = frame
-                self._deliveries.append(t_del)
-                self._latency_ms.append((t_del - int(t_cap)) / 1e6)
-                self._cond.notify_all()
-            self.count("frames")
+            self._latency_ms.append((t_del - int(t_cap)) / 1e6)
+            self._deliver(frame, t_del)
 
     def _faulted(self) -> bool:
         if not self.faults or self.fault_clock is None:
@@ -430,50 +415,10 @@ class SimCamera(DeviceBase):
         return False
 
     # -- Camera API --------------------------------------------------------------------------
-    def read_latest(self) -> SimFrame | None:
-        """Newest delivered frame; None before the first; DeviceTimeout once frames stopped
-        for longer than ``timeout_s``."""
-        self._require_connected()
-        with self._cond:
-            f = self._latest
-            last = self._deliveries[-1] if self._deliveries else None
-        if f is not None and last is not None and (time.monotonic_ns() - last) / 1e9 > self.timeout_s:
-            raise DeviceTimeout(
-                f"camera {self.name}: no frame from sim view {self.view!r} for "
-                f"{(time.monotonic_ns() - last) / 1e9:.3f} s (timeout {self.timeout_s:g} s)"
-            )
-        return f
-
-    def wait_frame(self, after_seq: int | None, timeout_s: float) -> SimFrame | None:
-        """The newest frame with ``seq > after_seq`` (any frame when None), waiting up to
-        ``timeout_s``; None on timeout. Frames in between that were not picked up are gaps."""
-        self._require_connected()
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                f = self._latest
-                if f is not None and (after_seq is None or f.seq > after_seq):
-                    return f
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-
-    def wait_first(self, timeout_s: float = 5.0) -> SimFrame:
-        f = self.wait_frame(None, timeout_s)
-        if f is None:
-            raise DeviceTimeout(f"camera {self.name}: no frame from sim view {self.view!r} within {timeout_s:g} s")
-        return f
+    def _describe(self) -> str:
+        return f"sim view {self.view!r}"
 
     # -- figures -----------------------------------------------------------------------------
-    def measured_fps(self) -> float:
-        """Delivered frames per second over the last few seconds."""
-        with self._cond:
-            d = list(self._deliveries)
-        if len(d) < 2 or d[-1] == d[0]:
-            return 0.0
-        return (len(d) - 1) * 1e9 / (d[-1] - d[0])
-
     def latency_ms(self) -> dict[str, float]:
         """Exposure-to-delivery latency (ms) and render time (ms) over the recent frames."""
         with self._cond:

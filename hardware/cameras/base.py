@@ -1,0 +1,98 @@
+"""What every camera adapter shares: the newest-frame slot, gap counting, staleness, measured fps.
+
+A subclass's receive thread calls ``_deliver(frame, t_delivered_ns)`` for each frame it got;
+``read_latest()`` / ``wait_frame()`` / ``wait_first()`` / ``measured_fps()`` are here. A frame
+whose ``seq`` jumps by more than one counts the missing ones as ``gaps_seen`` - frames are never
+duplicated to hide a gap. Stamps: ``time.monotonic_ns()``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any
+
+from teledex.hardware.base import DeviceBase
+from teledex.hardware.errors import DeviceTimeout
+from teledex.hardware.roles import Frame
+
+
+class CameraBase(DeviceBase):
+    """``fps``: nominal rate; ``timeout_s``: the largest frame age ``read_latest`` accepts once
+    frames flowed (then DeviceTimeout)."""
+
+    def __init__(self, name: str, fps: float, timeout_s: float) -> None:
+        super().__init__(name)
+        self.fps = float(fps)
+        self.timeout_s = float(timeout_s)
+        self._cond = threading.Condition()
+        self._latest: Any = None
+        self._last_seq: int | None = None
+        self._deliveries: deque[int] = deque(maxlen=int(self.fps * 4) + 8)
+
+    def _describe(self) -> str:
+        """Where the frames come from, for error messages."""
+        return self.name
+
+    def _reset_frames(self) -> None:
+        with self._cond:
+            self._latest = None
+            self._last_seq = None
+            self._deliveries.clear()
+
+    def _deliver(self, frame: Frame, t_delivered_ns: int) -> None:
+        """Publish ``frame`` (received at ``t_delivered_ns``) as the newest one."""
+        with self._cond:
+            if self._last_seq is not None and frame.seq > self._last_seq + 1:
+                self.count("gaps_seen", int(frame.seq - self._last_seq - 1))
+            self._last_seq = int(frame.seq)
+            self._latest = frame
+            self._deliveries.append(int(t_delivered_ns))
+            self._cond.notify_all()
+        self.count("frames")
+
+    def read_latest(self) -> Any:
+        """Newest delivered frame; None before the first; DeviceTimeout once frames stopped
+        for longer than ``timeout_s``."""
+        self._require_connected()
+        with self._cond:
+            f = self._latest
+            last = self._deliveries[-1] if self._deliveries else None
+        if f is not None and last is not None:
+            age_s = (time.monotonic_ns() - last) / 1e9
+            if age_s > self.timeout_s:
+                raise DeviceTimeout(
+                    f"camera {self.name}: no frame from {self._describe()} for {age_s:.3f} s "
+                    f"(timeout {self.timeout_s:g} s)"
+                )
+        return f
+
+    def wait_frame(self, after_seq: int | None, timeout_s: float) -> Any:
+        """The newest frame with ``seq > after_seq`` (any frame when None), waiting up to
+        ``timeout_s``; None on timeout. Frames in between that were not picked up are gaps."""
+        self._require_connected()
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                f = self._latest
+                if f is not None and (after_seq is None or f.seq > after_seq):
+                    return f
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    def wait_first(self, timeout_s: float = 5.0) -> Any:
+        f = self.wait_frame(None, timeout_s)
+        if f is None:
+            raise DeviceTimeout(f"camera {self.name}: no frame from {self._describe()} within {timeout_s:g} s")
+        return f
+
+    def measured_fps(self) -> float:
+        """Delivered frames per second over the last few seconds."""
+        with self._cond:
+            d = list(self._deliveries)
+        if len(d) < 2 or d[-1] == d[0]:
+            return 0.0
+        return (len(d) - 1) * 1e9 / (d[-1] - d[0])
