@@ -77,17 +77,16 @@ class RateLoop:
         self._next_ns = deadline + self.period_ns
         return deadline
 
-    def stats(self) -> LoopStats:
+    def stats(self, last: int | None = None) -> LoopStats:
+        """Figures over the kept history, or over the ``last`` ticks only (cheap: for live views)."""
         n = min(self._n, self._history)
+        if last is not None:
+            n = min(n, max(int(last), 0))
         if n < 2:
             return LoopStats(self._n, self.rate_hz, 0.0, 0.0, 0.0, 0.0, 0.0, self.overruns)
-        if self._n <= self._history:
-            wake = self._wake_ns[:n]
-            late = self._late_ns[:n]
-        else:
-            start = self._n % self._history
-            wake = np.roll(self._wake_ns, -start)
-            late = np.roll(self._late_ns, -start)
+        idx = (np.arange(self._n - n, self._n) % self._history)
+        wake = self._wake_ns[idx]
+        late = self._late_ns[idx]
         periods = np.diff(wake).astype(np.float64)
         jitter = np.abs(periods - self.period_ns)
         achieved = 1e9 * (n - 1) / float(wake[-1] - wake[0]) if wake[-1] > wake[0] else 0.0

@@ -125,12 +125,12 @@ class TeleopSession:
         return self.summary()
 
     # -- figures --------------------------------------------------------------------------------
-    def _tracking(self) -> list[TrackingStats]:
+    def _tracking(self, last: int | None) -> list[TrackingStats]:
         out = []
         for g, rows in self._err.items():
             if not rows:
                 continue
-            err = np.stack(rows)
+            err = np.stack(rows if last is None else rows[-last:])
             units = self.rig.robot[g].features.units
             for unit, scale, label in (("rad", 180.0 / np.pi, "deg"), ("m", 1000.0, "mm")):
                 cols = [i for i, u in enumerate(units) if u == unit]
@@ -145,7 +145,9 @@ class TeleopSession:
                 )
         return out
 
-    def summary(self) -> TeleopSummary:
+    def summary(self, last_ticks: int | None = None) -> TeleopSummary:
+        """Figures of the run; with ``last_ticks`` the loop and tracking figures cover only the
+        most recent ticks (O(last_ticks), for a live view called from the control thread)."""
         dur = (self._t_last_ns - self._t0_ns) * 1e-9 if self._t0_ns is not None else 0.0
         rates = {k: (v / dur if dur > 0 else 0.0) for k, v in self._frames.items()}
         counters = {}
@@ -155,8 +157,8 @@ class TeleopSession:
             counters[g] = dict(stats()) if stats is not None else {}
         return TeleopSummary(
             duration_s=dur,
-            loop=self.loop.stats(),
-            tracking=self._tracking(),
+            loop=self.loop.stats(last_ticks),
+            tracking=self._tracking(last_ticks),
             frames=dict(self._frames),
             rates_hz=rates,
             clamped_ticks=dict(self._clamped),

@@ -109,9 +109,12 @@ def run_teleop(
             session = TeleopSession(rig, strategy, p.control.rate_hz)
             tty = console.is_terminal
             last = [time.monotonic()]
+            live_ticks = int(5 * p.control.rate_hz)  # the live view covers the last 5 s: O(1) per refresh
 
             def live_rows() -> Table:
-                return summary_table(session.summary(), title=f"teleop {p.name} (Ctrl-C to stop)")
+                return summary_table(
+                    session.summary(last_ticks=live_ticks), title=f"teleop {p.name}: last 5 s (Ctrl-C to stop)"
+                )
 
             if tty:
                 with Live(live_rows(), console=console, refresh_per_second=4) as live:
@@ -127,7 +130,7 @@ def run_teleop(
                 def on_tick(_: TickResult) -> None:
                     if time.monotonic() - last[0] > 1.0:
                         last[0] = time.monotonic()
-                        s = session.summary()
+                        s = session.summary(last_ticks=live_ticks)
                         console.print(
                             f"t={s.duration_s:5.1f}s rate={s.loop.achieved_hz:.1f}Hz "
                             + " ".join(f"{tr.group}={tr.median:.2f}{tr.unit}" for tr in s.tracking),

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -39,3 +41,11 @@ def test_rate_loop_measures_itself() -> None:
     assert s.ticks == 40
     assert s.achieved_hz > 0
     assert s.lateness_p99_us >= 0
+    w = loop.stats(last=10)
+    assert w.ticks == 40 and w.achieved_hz > 0
+    # a stall shows in the windowed figures only while it is inside the window
+    time.sleep(0.05)
+    for _ in range(20):
+        loop.wait()
+    assert loop.stats().overruns == 1
+    assert loop.stats(last=10).period_jitter_p99_us < loop.stats().period_jitter_p99_us
