@@ -1,0 +1,73 @@
+# Agilex Piper (6-DoF) with a LinkerHand O6 (right) on the flange, driven by a plain webcam:
+# MediaPipe Hands finds the operator's right hand (21 keypoints; `pip install 'open-teledex[webcam]'`),
+# the hand follows through the keypoint retargeter and the arm follows the wrist's motion in
+# Cartesian space. There is no button to hold: the clutch is engaged whenever the hand is tracked
+# (take the hand out of view to let go; the arm re-anchors when it is seen again).
+# Under --sim no camera and no MediaPipe are needed: the webcam replays the shipped keypoint clip
+# as detections (`source: sim`, set automatically by --sim).
+name: piper_o6_webcam
+description: Piper + LinkerHand O6 right; webcam hand tracking (MediaPipe); hybrid (retargeted hand + clutched Cartesian arm)
+arm:
+  type: piper
+  bus: {interface: socketcan, channel: can0, bitrate: 1000000}
+  speed_percent: 40
+  max_step_rad: 0.03          # per control tick (100 Hz -> 3 rad/s at most): camera tracking is jumpier than VR
+  max_step_gripper_m: 0.005
+hand:
+  type: linkerhand
+  model: O6
+  side: right
+  bus: {interface: socketcan, channel: can1, bitrate: 1000000}
+  poll_hz: 60
+  max_step_rad: 0.08
+operator:
+  hand:
+    type: webcam_hand
+    side: right
+    camera_index: 0             # the laptop's built-in camera
+    width: 640
+    height: 480
+    fps: 30
+    mirrored: true              # selfie view: MediaPipe's left / right labels assume it
+    model_complexity: 1
+    min_detection_confidence: 0.6
+    min_tracking_confidence: 0.6
+    hfov_deg: 65.0              # a typical laptop webcam
+    # one camera has no depth: the wrist is placed on its image ray at this distance, so only
+    # motion across the image is measured (towards / away from the camera is barely seen)
+    assumed_depth_m: 0.5
+    clutch: always              # engaged while the hand is tracked
+    timeout_s: 0.5              # no frame for this long stops the run (a 30 fps camera: 15 frames)
+    sim_clip: openxr_hand_right
+cameras:
+  top: {type: realsense, model: D455, width: 640, height: 480, fps: 30}
+control:
+  mode: hybrid
+  rate_hz: 100
+hybrid:
+  ee_frame: flange              # the hand's base is mounted on the flange
+  # the webcam's wrist position is a rough estimate (a fixed assumed depth, landmark jitter of a
+  # few mm to cm): scale the operator's motion down so the noise shrinks with it and the arm
+  # moves calmly, and cap the Cartesian / joint speeds well below the VR preset's
+  position_scale: 0.5           # robot m per operator m
+  # the camera faces the operator: its frame's x points at the operator, so turn it half round
+  # to make "hand towards the camera" move the flange forward (+x of the robot base)
+  operator_to_base_rpy_deg: [0, 0, 180]
+  follow_orientation: true
+  max_linear_m_s: 0.25
+  max_angular_rad_s: 1.0
+  velocity_limit_scale: 0.5
+  workspace_min_m: [-0.5, -0.5, 0.05]
+  workspace_max_m: [0.55, 0.5, 0.6]
+  max_failed_frames: 20
+  ready_pose: [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.0]   # flange forward at 0.38 m, tool down 24 deg
+  ready_speed_rad_s: 0.6
+record:
+  rate_hz: 30
+  codec: libx264
+  crf: 23
+sim:
+  scene: bottle_peg_in_hole
+  physics_hz: 240
+  cameras:
+    top: {type: sim, view: top, width: 320, height: 240, fps: 30}
