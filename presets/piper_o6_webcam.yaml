@@ -50,8 +50,10 @@ hybrid:
   # few mm to cm): scale the operator's motion down so the noise shrinks with it and the arm
   # moves calmly, and cap the Cartesian / joint speeds well below the VR preset's
   position_scale: 0.5           # robot m per operator m
-  # the camera faces the operator: its frame's x points at the operator, so turn it half round
-  # to make "hand towards the camera" move the flange forward (+x of the robot base)
+  # the camera faces the operator (who faces the robot's +x): the webcam frame's x points at the
+  # operator and its y to the operator's right, so turn it half round; then moving the hand to
+  # the operator's left / up moves the flange to the robot's left (+y) / up (+z). Reaching
+  # forward is hardly seen by one camera (no depth), so the arm moves mostly across and up/down
   operator_to_base_rpy_deg: [0, 0, 180]
   follow_orientation: true
   max_linear_m_s: 0.25

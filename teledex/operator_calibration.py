@@ -482,10 +482,15 @@ class SimOperator:
     """The preset's hand operator (the real driver) connected to its wire-level simulator, with a
     :data:`Cue` that makes the simulated operator show the pose a capture step asks for.
 
-    VR: the headset simulator loops the clip segment of that name. Glove: the glove simulator is
-    restarted on the clip window of that pose (the driver reconnects on the same port, so the
-    sequence numbers start afresh). ``speed`` > 1 plays faster (shorter captures, for tests).
+    VR: the headset simulator loops the clip segment of that name. Webcam: the device runs with
+    ``source: sim`` (no camera, no MediaPipe) and its clip-replay detector loops that segment.
+    Glove: the glove simulator is restarted on the clip window of that pose (the driver
+    reconnects on the same port, so the sequence numbers start afresh). ``speed`` > 1 plays
+    faster (shorter captures, for tests).
     """
+
+    #: operator types ``--sim`` calibration can drive
+    TYPES: tuple[str, ...] = ("vr_openxr", "webcam_hand", "udexreal_glove")
 
     def __init__(self, preset: Any, speed: float = 1.0) -> None:
         from teledex.hardware import registry
@@ -493,13 +498,21 @@ class SimOperator:
         op = preset.operator.hand
         if op is None:
             raise PresetError("<preset>", "operator.hand", "the preset has no hand operator to calibrate")
-        if op.type not in ("vr_openxr", "udexreal_glove"):
-            raise CalibrationError(f"--sim calibration supports vr_openxr and udexreal_glove operators, not {op.type!r}")
-        self.cfg = dataclasses.replace(op, host="127.0.0.1", port=0)
+        if op.type not in self.TYPES:
+            raise CalibrationError(f"--sim calibration supports {', '.join(self.TYPES)} operators, not {op.type!r}")
         self.speed = float(speed)
-        self.device: Any = registry.build(self.cfg, "vr" if op.type == "vr_openxr" else "glove")
         self.sim: Any = None
         self._clip: Any = None
+        self.device: Any
+        if op.type == "webcam_hand":
+            from teledex.hardware.devices.webcam_hand import build_from_config
+
+            self.cfg: Any = dataclasses.replace(op, source="sim")
+            self.device = build_from_config(self.cfg, "webcam", sim_speed=self.speed)
+            self.sim = self.device.detector  # the clip-replay detector: cue() / segment, nothing to stop
+        else:
+            self.cfg = dataclasses.replace(op, host="127.0.0.1", port=0)
+            self.device = registry.build(self.cfg, "vr" if op.type == "vr_openxr" else "glove")
 
     def __enter__(self) -> SimOperator:
         try:
@@ -514,7 +527,9 @@ class SimOperator:
 
     def start(self) -> None:
         self.device.connect()
-        if self.cfg.type == "vr_openxr":
+        if self.cfg.type == "webcam_hand":
+            self._clip = self.sim.clip
+        elif self.cfg.type == "vr_openxr":
             from teledex.hardware.devices.vr_openxr_sim import VrOpenXRSimulator
             from teledex.hardware.sim.keypoint_clips import load_keypoint_clip
 
@@ -537,7 +552,7 @@ class SimOperator:
 
     def cue(self, pose: str) -> float | None:
         """Show ``pose``; the capture duration to use (s) = the pose's clip span at ``speed``."""
-        if self.cfg.type == "vr_openxr":
+        if self.cfg.type in ("vr_openxr", "webcam_hand"):
             a, b = self._clip.segment(pose)
             self.sim.cue(pose)
             time.sleep(0.05)  # let the stream move on to the cued pose
@@ -558,7 +573,7 @@ class SimOperator:
         return (b - a) / self.speed
 
     def close(self) -> None:
-        if self.sim is not None:
+        if self.sim is not None and self.cfg.type != "webcam_hand":
             self.sim.stop()
             self.sim = None
         self.device.close()

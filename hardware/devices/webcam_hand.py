@@ -179,20 +179,51 @@ class BlankSource:
 
 
 class ClipLandmarkDetector:
-    """Replays a keypoint clip as MediaPipe detections (operator at ``distance_m`` from the camera)."""
+    """Replays a keypoint clip as MediaPipe detections (operator at ``distance_m`` from the camera).
 
-    def __init__(self, clip: Any, hfov_deg: float = 65.0, aspect: float = 4 / 3, distance_m: float = 0.6) -> None:
+    ``speed`` > 1 plays the clip faster (tests). ``cue(segment)`` restarts the playback at the
+    start of a named clip segment and loops inside it (``teledex calibrate --sim`` holds the pose
+    it asks for this way); ``cue(None)`` plays the whole clip again, looping.
+    """
+
+    def __init__(
+        self, clip: Any, hfov_deg: float = 65.0, aspect: float = 4 / 3, distance_m: float = 0.6, speed: float = 1.0,
+    ) -> None:
+        if speed <= 0:
+            raise ValueError("speed must be > 0")
         self.clip = clip
         self.hfov_deg, self.aspect, self.distance_m = hfov_deg, aspect, distance_m
+        self.speed = float(speed)
+        self.segment: str | None = None
+        self._window: tuple[float, float] | None = None
+        self._lock = threading.Lock()
         self._t0 = 0.0
 
     def open(self) -> None:
         self._t0 = time.monotonic()
 
+    def cue(self, segment: str | None) -> None:
+        """Play only ``segment`` (looping inside it) from its start; None: the whole clip."""
+        window = None if segment is None else self.clip.segment(segment)
+        with self._lock:
+            self._window = window
+            self.segment = segment
+            self._t0 = time.monotonic()
+
+    def clip_time(self, now_s: float | None = None) -> float:
+        """The clip time (s) shown at monotonic time ``now_s`` (default: now)."""
+        now = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            el = (now - self._t0) * self.speed
+            if self._window is None:
+                return el  # KeypointClip.sample loops
+            a, b = self._window
+            return a + (el % max(b - a, 1e-6))
+
     def detect(self, rgb: np.ndarray, t_ns: int) -> list[HandDetection]:
         from teledex.hardware.sim.keypoint_clips import OPENXR_TO_MEDIAPIPE, ROBOT_TO_UNITY
 
-        fr = self.clip.sample(time.monotonic() - self._t0)
+        fr = self.clip.sample(self.clip_time())
         if not fr["active"]:
             return []
         world_r = fr["positions_m"][list(OPENXR_TO_MEDIAPIPE)] @ ROBOT_TO_UNITY  # robot-style, head origin
@@ -354,14 +385,19 @@ class WebcamHand(DeviceBase):
         return latest
 
 
-def build_from_config(cfg: Any, name: str) -> WebcamHand:
-    """The device of a ``webcam_hand`` preset block (nothing opened yet)."""
+def build_from_config(cfg: Any, name: str, sim_speed: float = 1.0) -> WebcamHand:
+    """The device of a ``webcam_hand`` preset block (nothing opened yet).
+
+    ``source: sim``: black frames at ``fps`` through a :class:`ClipLandmarkDetector` replaying
+    ``sim_clip`` (default ``openxr_hand_<side>``); ``sim_speed`` > 1 plays the clip faster and
+    raises the frame rate with it (at most 240 fps), so a pose still gets as many frames.
+    """
     if getattr(cfg, "source", "camera") == "sim":
         from teledex.hardware.sim.keypoint_clips import load_keypoint_clip
 
         clip = load_keypoint_clip(cfg.sim_clip or f"openxr_hand_{cfg.side}")
-        source: FrameSource = BlankSource(fps=float(cfg.fps))
-        detector: LandmarkDetector = ClipLandmarkDetector(clip, hfov_deg=cfg.hfov_deg)
+        source: FrameSource = BlankSource(fps=min(240.0, float(cfg.fps) * sim_speed))
+        detector: LandmarkDetector = ClipLandmarkDetector(clip, hfov_deg=cfg.hfov_deg, speed=sim_speed)
     else:
         source = OpenCVSource(cfg.camera_index, cfg.width, cfg.height, cfg.fps)
         detector = MediaPipeDetector(cfg.mirrored, cfg.model_complexity, cfg.min_detection_confidence,
