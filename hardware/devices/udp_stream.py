@@ -6,7 +6,9 @@ with ``_publish(intent)`` while holding ``self._cond``. This base binds the sock
 an ephemeral port, the bound one in ``port`` after connect), runs the receive thread, counts
 ``rx`` / ``malformed`` / ``malformed_<reason>`` (and reasons in ``COUNTED_AS_IS`` under their
 own name), and serves ``read()`` (newest intent, None before the first, ``DeviceTimeout`` once
-the stream stopped for longer than ``timeout_s``) and ``wait_first()``. Stamps:
+the stream stopped for longer than ``timeout_s``) and ``wait_first()``. A subclass with another
+transport (the VR device's WebSocket) overrides ``_start_receiver`` / ``_stop_receiver`` and hands
+each message to ``_receive(data, t_rx_ns)``, the same path as a datagram. Stamps:
 ``time.monotonic_ns()`` at receive.
 """
 
@@ -56,6 +58,7 @@ class UdpIntentDevice(DeviceBase):
         self._cond = threading.Condition()
         self._latest: Intent | None = None
         self._n_valid = 0
+        self.transport_label = "UDP"  # names the transport in error messages
 
     # -- hooks ---------------------------------------------------------------------------------
     def on_datagram(self, data: bytes, t_rx_ns: int) -> Intent | None:
@@ -72,6 +75,20 @@ class UdpIntentDevice(DeviceBase):
 
     # -- lifecycle -----------------------------------------------------------------------------
     def _open(self) -> None:
+        self._latest = None
+        self._n_valid = 0
+        self._reset_stream()
+        self._stop.clear()
+        self._start_receiver()
+
+    def _shutdown(self) -> None:
+        self._stop.set()
+        self._stop_receiver()
+
+    def _start_receiver(self) -> None:
+        """Bind the UDP socket (the bound port into ``port``) and start the receive thread; a
+        subclass with another transport overrides this and ``_stop_receiver`` and feeds
+        ``_receive``."""
         try:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.bind((self.host, self.port))
@@ -80,15 +97,10 @@ class UdpIntentDevice(DeviceBase):
         sock.settimeout(0.05)
         self._sock = sock
         self.port = sock.getsockname()[1]
-        self._latest = None
-        self._n_valid = 0
-        self._reset_stream()
-        self._stop.clear()
         self._thread = threading.Thread(target=self._rx_loop, name=f"{self.name}-udp", daemon=True)
         self._thread.start()
 
-    def _shutdown(self) -> None:
-        self._stop.set()
+    def _stop_receiver(self) -> None:
         if self._thread is not None:
             self._thread.join(timeout=1.0)
             self._thread = None
@@ -110,19 +122,22 @@ class UdpIntentDevice(DeviceBase):
                 self.count("rx_error")
                 time.sleep(0.01)
                 continue
-            t_ns = time.monotonic_ns()
-            self.count("rx")
-            try:
-                self.on_datagram(data, t_ns)
-            except MalformedPacket as e:
-                if e.reason in self.COUNTED_AS_IS:
-                    self.count(e.reason)
-                else:
-                    self.count("malformed")
-                    self.count(f"malformed_{e.reason}")
-            except Exception:  # noqa: BLE001 - never let the receive thread die
+            self._receive(data, time.monotonic_ns())
+
+    def _receive(self, data: bytes, t_rx_ns: int) -> None:
+        """One datagram (or message) received at ``t_rx_ns``: count it, parse it, count a rejection."""
+        self.count("rx")
+        try:
+            self.on_datagram(data, t_rx_ns)
+        except MalformedPacket as e:
+            if e.reason in self.COUNTED_AS_IS:
+                self.count(e.reason)
+            else:
                 self.count("malformed")
-                self.count("malformed_internal")
+                self.count(f"malformed_{e.reason}")
+        except Exception:  # noqa: BLE001 - never let the receive thread die
+            self.count("malformed")
+            self.count("malformed_internal")
 
     # -- reading ---------------------------------------------------------------------------------
     def read(self) -> Intent | None:
@@ -135,8 +150,8 @@ class UdpIntentDevice(DeviceBase):
         age_s = (time.monotonic_ns() - latest.t_capture_ns) * 1e-9
         if age_s > self.timeout_s:
             raise DeviceTimeout(
-                f"{self.name}: no valid {self.stream_label} on UDP {self.host}:{self.port} for {age_s:.3f} s "
-                f"(timeout {self.timeout_s:.3f} s)"
+                f"{self.name}: no valid {self.stream_label} on {self.transport_label} {self.host}:{self.port} "
+                f"for {age_s:.3f} s (timeout {self.timeout_s:.3f} s)"
             )
         return latest
 
@@ -148,7 +163,7 @@ class UdpIntentDevice(DeviceBase):
             latest = self._latest
         if not ok or latest is None:
             raise DeviceTimeout(
-                f"{self.name}: no valid {self.side}-hand {self.stream_label} on UDP {self.host}:{self.port} "
-                f"within {timeout_s:.2f} s (stats {self.stats()})"
+                f"{self.name}: no valid {self.side}-hand {self.stream_label} on {self.transport_label} "
+                f"{self.host}:{self.port} within {timeout_s:.2f} s (stats {self.stats()})"
             )
         return latest

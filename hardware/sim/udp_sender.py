@@ -38,6 +38,14 @@ class PacedUdpSender:
         """The datagram to send at monotonic time ``now_s`` (s); ``self.seq`` is its sequence number."""
         raise NotImplementedError
 
+    def _send(self, data: bytes) -> None:
+        """Send one datagram to ``host:port`` (raises ``OSError`` when it cannot); a subclass with
+        another transport overrides this."""
+        sock = self._sock
+        if sock is None:
+            raise OSError("sender stopped")
+        sock.sendto(data, (self.host, self.port))
+
     def _on_start(self) -> None:
         """Called by ``start()`` before the thread runs (e.g. to anchor the clip time)."""
 
@@ -76,15 +84,13 @@ class PacedUdpSender:
         self.stop()
 
     def _run(self) -> None:
-        sock = self._sock
-        assert sock is not None
         period = 1.0 / self.rate_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
             if not self._paused.is_set():
                 try:
-                    sock.sendto(self.packet(now), (self.host, self.port))
+                    self._send(self.packet(now))
                     self.sent += 1
                 except OSError:
                     pass  # nobody listening yet (ICMP port unreachable): keep going
