@@ -133,6 +133,9 @@ def _build_vr(cfg: Any, name: str) -> Any:
         clutch_controller=cfg.clutch_controller,
         clutch_input=cfg.clutch_input,
         clutch_threshold=cfg.clutch_threshold,
+        transport=cfg.transport,
+        ws_path=cfg.ws_path,
+        ws_origins=cfg.ws_origins,
     )
 
 

@@ -105,11 +105,14 @@ class UdexRealGloveConfig:
 
 @dataclass(frozen=True)
 class VrOpenXRConfig:
-    """VR hand tracking (OpenXR 26 joints + wrist pose, PICO / Quest) as JSON over UDP.
+    """VR hand tracking (OpenXR 26 joints + wrist pose, PICO / Quest) as JSON over UDP or WebSocket.
 
-    ``clutch_controller`` / ``clutch_input``: which controller value engages the arm (default the
-    controller of ``side``); pressed at >= ``clutch_threshold``. ``sim_clip``: the keypoint clip
-    the simulated headset replays (default ``openxr_hand_<side>``) at ``sim_rate_hz``.
+    ``transport``: ``udp`` (one datagram per packet) or ``websocket`` (the device is a WebSocket
+    server on TCP ``host:port`` at path ``ws_path``, one message per packet: what a WebXR page in
+    a headset browser can send). ``ws_origins``: browser ``Origin`` values allowed to connect
+    (empty: any). ``clutch_controller`` / ``clutch_input``: which controller value engages the arm
+    (default the controller of ``side``); pressed at >= ``clutch_threshold``. ``sim_clip``: the
+    keypoint clip the simulated headset replays (default ``openxr_hand_<side>``) at ``sim_rate_hz``.
     """
 
     type: Literal["vr_openxr"]
@@ -122,6 +125,9 @@ class VrOpenXRConfig:
     clutch_threshold: float = 0.5
     sim_clip: str | None = None
     sim_rate_hz: float = 72.0
+    transport: Literal["udp", "websocket"] = "udp"
+    ws_path: str = "/"
+    ws_origins: tuple[str, ...] = ()
 
     def check(self, f: _Ctx) -> None:
         f.range("port", self.port, 0, 65535)
@@ -130,6 +136,11 @@ class VrOpenXRConfig:
         f.range("sim_rate_hz", self.sim_rate_hz, 10.0, 240.0)
         if self.sim_clip is not None:
             _check_keypoint_clip(f, "sim_clip", self.sim_clip)
+        if not self.ws_path.startswith("/") or any(not 0x21 <= ord(c) <= 0x7E or c in "?#" for c in self.ws_path):
+            f.fail("ws_path", f"{self.ws_path!r} is not a request path ('/...', printable ASCII, no space, '?' or '#')")
+        for i, o in enumerate(self.ws_origins):
+            if not o or any(not 0x21 <= ord(c) <= 0x7E for c in o):
+                f.fail(f"ws_origins[{i}]", f"{o!r} is not an origin such as 'https://example.org'")
 
 
 @dataclass(frozen=True)

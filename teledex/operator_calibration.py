@@ -536,7 +536,7 @@ class SimOperator:
             self._clip = load_keypoint_clip(self.cfg.sim_clip or f"openxr_hand_{self.cfg.side}")
             self.sim = VrOpenXRSimulator(
                 "127.0.0.1", self.device.port, self._clip, side=self.cfg.side, rate_hz=self.cfg.sim_rate_hz,
-                speed=self.speed,
+                speed=self.speed, transport=self.cfg.transport, ws_path=self.cfg.ws_path,
             ).start()
         else:
             from teledex.hardware.sim.clips import load_clip

@@ -1,8 +1,23 @@
-"""VR hand tracking (OpenXR 26-joint hands, PICO / Quest style) as JSON over UDP.
+"""VR hand tracking (OpenXR 26-joint hands, PICO / Quest style) as JSON over UDP or WebSocket.
 
-Wire format (ours, modelled on the XRoboToolkit "Tracking" payload, facts 4.3). One UDP
-datagram (UTF-8 JSON, at most ``max_bytes``) per headset frame, sent to 127.0.0.1:9763 by
-default::
+Wire format (ours, modelled on the XRoboToolkit "Tracking" payload, facts 4.3). One JSON
+packet (UTF-8, at most ``max_bytes``) per headset frame, to 127.0.0.1:9763 by default, carried
+by one of two transports (``transport``):
+
+* ``udp`` (default): one UDP datagram per packet.
+* ``websocket``: one WebSocket (RFC 6455, :mod:`teledex.hardware.devices.websocket`) text or
+  binary message per packet, the device being the server on TCP ``host:port`` at path
+  ``ws_path`` (default ``/``), e.g. ``new WebSocket("ws://127.0.0.1:9763/")`` from a WebXR page
+  (with ``adb reverse tcp:9763 tcp:9763`` the headset's 127.0.0.1 is the PC's). This is what a
+  browser can send. One client at a time: a new client replaces the old one (close 1008), and
+  each new client is a new stream (``seq`` may restart). A message longer than ``max_bytes``
+  closes the connection (1009); a malformed packet inside a good message is counted and dropped
+  exactly as a bad datagram, and the connection stays up. No ``wss://`` (TLS): from an ``https``
+  page connect to ``ws://localhost`` (browsers treat localhost as secure; adb reverse) or put a
+  TLS-terminating proxy in front. ``ws_origins``
+  limits the browser ``Origin`` allowed to connect (empty: any).
+
+The packet::
 
     {"functionName": "Tracking",
      "value": {                                   # an object, or the same as a JSON string
@@ -58,6 +73,8 @@ import numpy as np
 
 from teledex.hardware.devices import udp_stream
 from teledex.hardware.devices.udp_stream import UdpIntentDevice
+from teledex.hardware.devices.websocket import WebSocketServer
+from teledex.hardware.errors import DeviceUnavailable
 from teledex.hardware.roles import Intent
 from teledex.sync.clock import OffsetEstimator
 
@@ -73,6 +90,7 @@ POS_VALID, POS_TRACKED = 0b0010, 0b1000
 ORI_VALID, ORI_TRACKED = 0b0001, 0b0100
 CONF_TRACKED, CONF_INFERRED = 1.0, 0.6
 HAND_KEYS = {"right": "rightHand", "left": "leftHand"}
+TRANSPORTS = ("udp", "websocket")
 
 
 class MalformedPacket(udp_stream.MalformedPacket):
@@ -337,12 +355,22 @@ class VrOpenXRHand(UdpIntentDevice):
     stamp) does not increase are dropped as ``out_of_order`` (a jump back by more than
     ``reset_gap`` frames / ``reset_gap_s`` is a sender restart: ``seq_reset``, and the clock
     offset is re-estimated). ``port=0`` binds an ephemeral port (see ``port`` after connect).
+
+    ``transport``: ``"udp"`` (one datagram per packet) or ``"websocket"`` (a WebSocket server on
+    TCP ``host:port``, request path ``ws_path``, optional ``Origin`` allow-list ``ws_origins``;
+    one client at a time, a new client replaces the old one; each text / binary message is
+    handled exactly like a datagram, at most ``max_bytes`` per message, larger ones close the
+    connection with 1009). A new WebSocket client starts a new stream: its ``seq`` and clock
+    offset are learnt afresh. Between clients the device keeps listening and ``read()`` times
+    out as for a silent UDP stream.
     ``read()`` returns the newest intent, None before the first packet, and raises
     :class:`DeviceTimeout` once packets stopped for longer than ``timeout_s``.
 
     Counters: ``rx``, ``valid``, ``malformed`` / ``malformed_<reason>``, ``out_of_order``,
     ``seq_reset``, ``missing_side`` (valid packet without our hand), ``untracked`` (our hand
-    not tracked), ``invalid_joints`` (keypoints flagged invalid, summed), ``inferred_joints``.
+    not tracked), ``invalid_joints`` (keypoints flagged invalid, summed), ``inferred_joints``;
+    with WebSocket also the ``ws_*`` counters of :class:`~teledex.hardware.devices.websocket.WebSocketServer`
+    (``ws_connect``, ``ws_disconnect``, ``ws_bad_handshake``, ``ws_protocol_error``, ``ws_oversize`` ...).
     """
 
     stream_label = "VR tracking packet"
@@ -360,7 +388,12 @@ class VrOpenXRHand(UdpIntentDevice):
         max_bytes: int = MAX_UDP_PAYLOAD,
         reset_gap: int = 1000,
         reset_gap_s: float = 1.0,
+        transport: str = "udp",
+        ws_path: str = "/",
+        ws_origins: tuple[str, ...] = (),
     ) -> None:
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be 'udp' or 'websocket', got {transport!r}")
         if side not in HAND_KEYS:
             raise ValueError(f"side must be 'left' or 'right', got {side!r}")
         if clutch_input not in ("grip", "trigger"):
@@ -376,10 +409,49 @@ class VrOpenXRHand(UdpIntentDevice):
         self._last_ts: int | None = None
         self.last_packet: VrPacket | None = None
         self.head_pose: np.ndarray | None = None  # (4, 4) robot-style, newest
+        self.transport = transport
+        self.ws_path = ws_path
+        self.ws_origins = tuple(ws_origins)
+        self._ws: WebSocketServer | None = None
+        if transport == "websocket":
+            self.transport_label = "WebSocket"
 
     def _reset_stream(self) -> None:
         self._last_seq = self._last_ts = None
         self.clock = OffsetEstimator()
+
+    # -- transport -------------------------------------------------------------------------------
+    def _start_receiver(self) -> None:
+        if self.transport == "udp":
+            super()._start_receiver()
+            return
+        ws = WebSocketServer(
+            self.host, self.port, on_message=self._receive, count=self.count, path=self.ws_path,
+            origins=self.ws_origins, max_message_bytes=self.max_bytes, on_connect=self._on_ws_connect,
+            name=self.name,
+        )
+        try:
+            self.port = ws.start()
+        except OSError as e:
+            raise DeviceUnavailable(
+                f"{self.name}: cannot listen for WebSocket on TCP {self.host}:{self.port}: {e}"
+            ) from e
+        self._ws = ws
+
+    def _stop_receiver(self) -> None:
+        if self._ws is not None:
+            self._ws.stop()
+            self._ws = None
+        super()._stop_receiver()
+
+    def _on_ws_connect(self) -> None:
+        with self._cond:
+            self._reset_stream()  # a new client is a new stream (its seq may start at 0 again)
+
+    @property
+    def client_connected(self) -> bool:
+        """WebSocket: a client is connected now (UDP: always False, there is no connection)."""
+        return self._ws is not None and self._ws.client_connected
 
     # -- one datagram ----------------------------------------------------------------------------
     def _in_order(self, seq: int | None, ts: int | None) -> bool:

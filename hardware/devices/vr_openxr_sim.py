@@ -1,4 +1,4 @@
-"""A simulated headset: replays a keypoint clip as VR tracking datagrams over UDP.
+"""A simulated headset: replays a keypoint clip as VR tracking packets over UDP or WebSocket.
 
 Speaks the wire format of :mod:`teledex.hardware.devices.vr_openxr` (the ``value`` is sent as a
 JSON string, as XRoboToolkit does). Each packet carries the clip's hand (its ``side``) sampled
@@ -11,6 +11,13 @@ clock on purpose, so the receiver's offset estimation is exercised). Packets go 
 ``cue(segment)`` restarts the playback at the start of a named clip segment and loops inside
 it (``teledex calibrate --sim`` uses it to hold the pose it asks for); ``cue(None)`` plays the
 whole clip again. ``pause()`` / ``resume()`` make the headset go silent.
+
+``transport="websocket"``: the headset is a WebSocket client (our own
+:class:`~teledex.hardware.devices.websocket.WebSocketClient`: handshake, masked text frames) of
+the device at ``ws://host:port<ws_path>``, one packet per message. It connects on the first send
+and reconnects (at most every ``reconnect_s``) whenever the connection is refused or lost;
+``disconnect()`` drops it (close handshake) so the next send reconnects. ``connects`` counts
+the connections made.
 """
 
 from __future__ import annotations
@@ -22,7 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from teledex.hardware.devices.vr_openxr import HAND_KEYS, N_JOINTS
+from teledex.hardware.devices.vr_openxr import HAND_KEYS, N_JOINTS, TRANSPORTS
+from teledex.hardware.devices.websocket import OP_TEXT, WebSocketClient, WebSocketError
 from teledex.hardware.sim.keypoint_clips import KeypointClip
 from teledex.hardware.sim.udp_sender import PacedUdpSender
 
@@ -74,7 +82,8 @@ def encode_packet(
 
 
 class VrOpenXRSimulator(PacedUdpSender):
-    """Sends ``clip`` to ``host:port`` from a daemon thread; ``sent`` counts packets."""
+    """Sends ``clip`` to ``host:port`` from a daemon thread (UDP datagrams or WebSocket messages,
+    ``transport``); ``sent`` counts packets."""
 
     thread_name = "vr-sim"
 
@@ -90,10 +99,22 @@ class VrOpenXRSimulator(PacedUdpSender):
         start_s: float = 0.0,
         seed: int | None = 0,
         speed: float = 1.0,
+        transport: str = "udp",
+        ws_path: str = "/",
+        reconnect_s: float = 0.1,
     ) -> None:
         super().__init__(host, port, rate_hz, jitter_s, seed)
         if speed <= 0:
             raise ValueError("speed must be > 0")
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be 'udp' or 'websocket', got {transport!r}")
+        self.transport = transport
+        self.ws_path = ws_path
+        self.reconnect_s = float(reconnect_s)
+        self._ws: WebSocketClient | None = None
+        self._ws_lock = threading.Lock()
+        self._ws_retry_s = 0.0
+        self.connects = 0
         self.side = side or clip.side
         if self.side not in HAND_KEYS:
             raise ValueError(f"side must be 'left' or 'right', got {self.side!r}")
@@ -130,3 +151,40 @@ class VrOpenXRSimulator(PacedUdpSender):
             frame, self.side, seq=self.seq, timestamp_ns=time.monotonic_ns() + self.clock_offset_ns,
             radii_m=self.clip.radii_m,
         )
+
+    # -- WebSocket transport ---------------------------------------------------------------------
+    def _send(self, data: bytes) -> None:
+        if self.transport == "udp":
+            super()._send(data)
+            return
+        with self._ws_lock:
+            client = self._ws
+            if client is None:
+                now = time.monotonic()
+                if now < self._ws_retry_s:
+                    raise OSError("WebSocket not connected (waiting to retry)")
+                self._ws_retry_s = now + self.reconnect_s
+                try:
+                    client = WebSocketClient(self.host, self.port, self.ws_path, timeout_s=1.0).connect()
+                except WebSocketError as e:
+                    raise OSError(str(e)) from e
+                self._ws = client
+                self.connects += 1
+            try:
+                client.poll()  # the server may have closed us (replaced, shutting down)
+                client.send(data, opcode=OP_TEXT)  # JSON: a text message
+            except (OSError, WebSocketError) as e:
+                client.abort()
+                self._ws = None
+                raise OSError(str(e)) from e
+
+    def disconnect(self) -> None:
+        """Close the WebSocket connection (close handshake); the next send connects again."""
+        with self._ws_lock:
+            if self._ws is not None:
+                self._ws.close()
+                self._ws = None
+
+    def stop(self) -> None:
+        super().stop()
+        self.disconnect()

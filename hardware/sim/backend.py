@@ -117,7 +117,8 @@ class SimBackend:
             from teledex.hardware.sim.keypoint_clips import load_keypoint_clip
 
             clip = load_keypoint_clip(glove_cfg.sim_clip or f"openxr_hand_{glove_cfg.side}")
-            vsim = VrOpenXRSimulator("127.0.0.1", glove.port, clip, side=glove_cfg.side, rate_hz=glove_cfg.sim_rate_hz)
+            vsim = VrOpenXRSimulator("127.0.0.1", glove.port, clip, side=glove_cfg.side, rate_hz=glove_cfg.sim_rate_hz,
+                                     transport=glove_cfg.transport, ws_path=glove_cfg.ws_path)
             vsim.start()
             self._sims.append(vsim)
             self.by_source["vr"] = vsim
