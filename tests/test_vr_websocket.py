@@ -422,3 +422,15 @@ def test_teleop_session_in_sim_over_websocket() -> None:
         st = dev.stats()
         assert with_kp > 100 and st["ws_connect"] == 1 and st.get("malformed", 0) == 0 and st["valid"] > 50
         assert strat.counters["hand_solved"] > 100
+
+
+def test_calibration_sim_operator_over_websocket() -> None:
+    from teledex.operator_calibration import SimOperator
+
+    p = load_preset("piper_o6_vr", ["operator.hand.transport=websocket"]).preset
+    with SimOperator(p, speed=4.0) as so:
+        assert so.device.transport == "websocket" and so.sim.transport == "websocket"
+        dur = so.cue("fist")
+        assert dur is not None and dur > 0
+        assert _wait(lambda: so.device.read() is not None and so.device.read().keypoints is not None)
+        assert so.device.stats()["ws_connect"] == 1 and so.device.stats().get("malformed", 0) == 0
