@@ -110,7 +110,8 @@ class VrOpenXRConfig:
     ``transport``: ``udp`` (one datagram per packet) or ``websocket`` (the device is a WebSocket
     server on TCP ``host:port`` at path ``ws_path``, one message per packet: what a WebXR page in
     a headset browser can send). ``ws_origins``: browser ``Origin`` values allowed to connect
-    (empty: any). ``clutch_controller`` / ``clutch_input``: which controller value engages the arm
+    (``"*"``: any); empty (default) refuses every browser page, so a web page open on this PC
+    cannot drive the robot; native apps (no ``Origin`` header) always connect. ``clutch_controller`` / ``clutch_input``: which controller value engages the arm
     (default the controller of ``side``); pressed at >= ``clutch_threshold``. ``sim_clip``: the
     keypoint clip the simulated headset replays (default ``openxr_hand_<side>``) at ``sim_rate_hz``.
     """

@@ -82,7 +82,7 @@ def test_accept_key_of_the_rfc_example() -> None:
 
 
 def test_parse_the_rfc_handshake_and_answer_it() -> None:
-    req = parse_handshake(RFC_REQUEST, path="/chat")
+    req = parse_handshake(RFC_REQUEST, path="/chat", origins=("http://example.com",))
     assert req.key == "dGhlIHNhbXBsZSBub25jZQ==" and req.origin == "http://example.com"
     assert req.protocols == ("chat", "superchat")
     resp = handshake_response(req.key)
@@ -128,6 +128,14 @@ def test_origin_allow_list() -> None:
     with pytest.raises(HandshakeError) as ei:
         parse_handshake(RFC_REQUEST, None, origins=("https://teledex.local",))
     assert ei.value.status == 403
+    # the default refuses every browser page (it carries an Origin); "*" allows any; a native
+    # client sends no Origin and passes
+    with pytest.raises(HandshakeError) as ei:
+        parse_handshake(RFC_REQUEST, None)
+    assert ei.value.status == 403 and "ws_origins" in str(ei.value)
+    assert parse_handshake(RFC_REQUEST, None, origins=("*",)).origin == "http://example.com"
+    no_origin = b"\r\n".join(ln for ln in RFC_REQUEST.split(b"\r\n") if not ln.lower().startswith(b"origin:"))
+    assert parse_handshake(no_origin, None).origin is None
     assert b"Sec-WebSocket-Version: 13" in rejection_response(426)
 
 

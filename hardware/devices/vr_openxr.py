@@ -15,7 +15,9 @@ by one of two transports (``transport``):
   exactly as a bad datagram, and the connection stays up. No ``wss://`` (TLS): from an ``https``
   page connect to ``ws://localhost`` (browsers treat localhost as secure; adb reverse) or put a
   TLS-terminating proxy in front. ``ws_origins``
-  limits the browser ``Origin`` allowed to connect (empty: any).
+  lists the browser ``Origin`` values allowed to connect (``"*"``: any; empty, the
+  default: no browser page, so a web page open on this PC cannot drive the robot; native apps
+  send no ``Origin`` and always connect).
 
 The packet::
 

@@ -163,8 +163,11 @@ class HandshakeRequest:
 def parse_handshake(head: bytes, path: str | None = "/", origins: Sequence[str] = ()) -> HandshakeRequest:
     """Validate a client's opening handshake (the bytes up to and including the blank line).
 
-    ``path``: the request path to accept (None: any); ``origins``: allowed ``Origin`` values
-    (empty: any, including none). Raises :class:`HandshakeError`.
+    ``path``: the request path to accept (None: any); ``origins``: the browser ``Origin`` values
+    allowed to connect. A request without an ``Origin`` header (a native app, not a browser
+    page) always passes; one with an ``Origin`` must be listed, or ``origins`` must contain
+    ``"*"``. Empty (the default) refuses every browser page: any web page open on this PC could
+    otherwise connect to a local port and drive the robot. Raises :class:`HandshakeError`.
     """
     if len(head) > MAX_HANDSHAKE_BYTES:
         raise HandshakeError(400, "too_large", f"request head of {len(head)} bytes > {MAX_HANDSHAKE_BYTES}")
@@ -199,8 +202,8 @@ def parse_handshake(head: bytes, path: str | None = "/", origins: Sequence[str] 
     if path is not None and req_path != path:
         raise HandshakeError(404, "path", f"path {req_path[:80]!r}, {path!r} expected")
     origin = headers.get("origin")
-    if origins and origin not in origins:
-        raise HandshakeError(403, "origin", f"Origin {origin!r} not allowed")
+    if origin is not None and "*" not in origins and origin not in origins:
+        raise HandshakeError(403, "origin", f"browser Origin {origin[:80]!r} not allowed (add it to ws_origins)")
     protocols = tuple(sorted(_tokens(headers.get("sec-websocket-protocol", ""))))
     return HandshakeRequest(req_path, key, origin, protocols, headers)
 
