@@ -95,7 +95,7 @@ def test_parse_the_rfc_handshake_and_answer_it() -> None:
     assert ei.value.status == 400
     # header names and the Connection token list are case-insensitive; the query is ignored
     req2 = RFC_REQUEST.replace(b"GET /chat ", b"GET /chat?x=1 ").replace(b"Connection: Upgrade", b"connection: keep-alive, Upgrade")
-    assert parse_handshake(req2.replace(b"Upgrade: websocket", b"UPGRADE: WebSocket"), path="/chat").path == "/chat"
+    assert parse_handshake(req2.replace(b"Upgrade: websocket", b"UPGRADE: WebSocket"), path="/chat", origins=("*",)).path == "/chat"
     assert parse_handshake(client_handshake_request("127.0.0.1", 9763, "/", ws.new_client_key())).path == "/"
 
 
@@ -118,7 +118,7 @@ def test_parse_the_rfc_handshake_and_answer_it() -> None:
 )
 def test_bad_handshakes_are_rejected_with_a_status(old: bytes, new: bytes, status: int, reason: str) -> None:
     with pytest.raises(HandshakeError) as ei:
-        parse_handshake(RFC_REQUEST.replace(old, new), path="/chat")
+        parse_handshake(RFC_REQUEST.replace(old, new), path="/chat", origins=("*",))
     assert (ei.value.status, ei.value.reason) == (status, reason)
     assert rejection_response(status, str(ei.value)).startswith(f"HTTP/1.1 {status} ".encode())
 
