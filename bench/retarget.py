@@ -27,29 +27,43 @@ Per hand model it runs the retargeter frame by frame over a keypoint clip and re
   ``vector_anchor_jerk`` / ``vector_anchor_lag_frames``: the same filter on an approximation of
   the baseline's own unfiltered output (:func:`vector_anchor`), lag against that unfiltered output.
 
-Smoothing trade-off on the real 621-frame MediaPipe sequence (16-DoF L20, right; the output
-tracker's pole ``--tracker-w``, see ``teledex.retarget.hand.JointTracker``; ``smoothing.tracker_w``
-in the hand configs). Linear causal filters cannot reach the anchor's jerk at <= 1 frame lag: for
-white jitter the minimum-jerk FIR with a 1-frame DC delay passes 0.23 of the jerk, the anchor's
-exponential 0.12 (at 4 frames). Measured (jerk rad/s^3 / lag frames / tip err - best mm / pinch mm):
+Bounds (context, per hand, against the same reference ``best``):
 
-    tracker_w  a_accel   jerk  lag   tip-best  pinch   (anchor: jerk 254, lag 2.61, tip-best 5.95)
-    0 (off)    0         1141  0.38  0.93      1.57    (before: QP velocity term a_smooth 0.001 only)
-    0.5        0          763  0.65  1.27      1.48
-    0.6        0          633  0.83  1.59      1.45    <- shipped for L20 (L10 / O6: 0.7, lag ~0.8)
-    0.7        0          498  1.12  2.19      1.41
-    0.8        0          362  1.69  3.52      1.39
-    0          0.002      842  0.69  1.21      1.57    acceleration term in the QP instead
-    0          0.005      661  0.94  1.58      1.60
-    0          0.01       522  1.18  2.21      1.64
-    0.5        0.003      556  1.04  1.75      1.50    both
+* ``bound_causal_*``: the causal FIR (8 taps) with the least mean squared third difference on
+  *this* sequence whose measured lag is 1 frame (its DC delay bisected; fitted on the data it is
+  scored on, so optimistic): what any linear causal smoother of the per-frame optimum can reach
+  at the lag target (:func:`causal_min_jerk_fir`);
+* ``oracle_*``: a non-causal, zero-phase 4.5 Hz low-pass of ``best`` (:func:`zero_phase_lowpass`),
+  which uses the future: not runnable live, the ceiling with perfect foresight.
 
-    Also tried (offline, on the recorded QP output): a speed-adaptive tracker pole (more smoothing
-    when the finger is slow: at equal lag 4 % less jerk, not kept), a one-euro filter (jerk 319 at
-    1.5 frames), a causal median of 3 (lag 1.4), a_smooth 1e-4 plus a stronger tracker (worse at
-    equal lag), a minimum-jerk FIR with a 1-frame DC delay (jerk 375 at 1.37 frames). Without the
-    pinch bypass the tracker opens the pinches (w 0.6: 3.4 mm). The anchor's own tip error is
-    6 mm above the best: jerk <= anchor and tip error <= best + 1 mm exclude each other here.
+Real 621-frame MediaPipe sequence (right hands; jerk rad/s^3, lag frames, tip err - best mm):
+
+    hand  shipped: jerk  lag   tip-best pinch | anchor: jerk lag  tip-best | causal bound: jerk lag tip-best | oracle: jerk tip-best
+    O6           798  0.50  0.91     2.05  |        200  2.80  2.31    |               408  1.0  0.90    |        228   0.23
+    L10          793  0.27  0.71     2.77  |        174  2.82  4.64    |               327  1.0  1.92    |        167   0.44
+    L20          865  0.54  0.96     1.96  |        255  2.61  5.95    |               551  1.0  2.85    |        238   0.73
+
+Even the causal bound stays at about 2x the anchor's jerk at 1 frame of lag, and only the
+oracle reaches it: the jerk of this sequence sits in its fast finger motions (the fastest 20 %
+of frames carry half of it, the slowest 40 % an eighth), not in jitter on a still hand, and a
+causal filter removes it only by lagging them. The anchor gets its jerk that way (2.6-2.8 frames,
+tip error 2-6 mm above best). So the shipped configs put accuracy first (tip within 1 mm,
+lag < 1, pinch <= 3 mm) and trade jerk; ``smoothing.tracker_w`` moves along the curve
+(L20, a_couple 25):
+
+    tracker_w   jerk  lag   tip-best  pinch
+    0 (off)     1111  0.39  0.76      2.25
+    0.4          865  0.54  0.96      1.96    <- shipped (O6: 0.6, L10: 0.4)
+    0.6          620  0.85  1.46      1.89
+    0.7          486  1.14  2.07      1.86
+
+Also tried (session 1 and 2, offline on the QP output): an acceleration term in the QP (same
+curve), a speed-adaptive tracker pole and an oracle-speed adaptive one (no gain: the noise grows
+with the speed), a one-euro filter (jerk 319 at 1.5 frames), a causal median of 3, bone-length
+normalisation of the keypoints (no jerk gain, +1.4 mm tip error: the length changes are not
+jitter), a jerk dead-band around a constant-velocity prediction (jerk 613 at +2.3 mm), per-group
+tracker poles (thumb / abduction / flexion: 3 % less jerk at equal tip error). Without the pinch
+bypass the tracker opens the pinches.
 
 Clips: (a) synthetic (our human hand model going through open / fist / pinches / spread, with
 1.5 mm jitter; template calibration), or (b) ``--keypoints file.npy`` (T x 21 x 3, metres,
@@ -78,6 +92,7 @@ from teledex.retarget.hand import HandRetargeter
 from teledex.retarget.keypoints import TIP_INDICES, mirror_canonical, synthetic_clip, to_wrist_frame
 
 ANCHOR_ALPHA = 0.2
+ORACLE_CUTOFF = 0.15  # cycles/frame (4.5 Hz at 30 fps) of the non-causal oracle
 PINCH_HUMAN_MM = 30.0
 
 
@@ -132,6 +147,43 @@ def lag_vel_xcorr(q: np.ndarray, ref: np.ndarray, max_lag: int = 10) -> float:
         off = 0.5 * (e[i - 1] - e[i + 1]) / den if den < 0 else 0.0
         return float(lags[i] + off)
     return float(lags[i])
+
+
+def zero_phase_lowpass(x: np.ndarray, cutoff: float, order: int = 4) -> np.ndarray:
+    """Non-causal zero-phase low-pass of ``x`` (T, n) along time: the FFT magnitude of a Butterworth
+    response ``1 / (1 + (f / cutoff)^(2 order))`` squared (cycles/frame; forward-backward, no delay),
+    on the mean-padded, mirror-extended signal. Uses the whole sequence, future included: an oracle,
+    not a filter a live system could run."""
+    n = len(x)
+    ext = np.concatenate([x[::-1], x, x[::-1]], axis=0)
+    f = np.fft.rfftfreq(len(ext))
+    gain = 1.0 / (1.0 + (f / cutoff) ** (2 * order))
+    y = np.fft.irfft(np.fft.rfft(ext, axis=0) * gain[:, None], n=len(ext), axis=0)
+    return y[n : 2 * n]
+
+
+def causal_min_jerk_fir(x: np.ndarray, delay_frames: float = 1.0, taps: int = 8) -> np.ndarray:
+    """The causal FIR ``h`` (``taps``) minimising the mean squared third difference of ``h * x``
+    for *this* sequence ``x`` (T, n), with unit DC gain and DC group delay ``delay_frames``
+    (sum h = 1, sum k h_k = delay): the best a linear causal filter with that delay can do on this
+    data in the L2 sense (fitted on the data it is scored on, so optimistic). Returns ``h * x``.
+    Closed form: min h'Rh s.t. Ah = b, with R the lag covariance of the third differences."""
+    d3 = np.diff(x, n=3, axis=0)
+    m = len(d3) - taps
+    rmat = np.empty((taps, taps))
+    for k in range(taps):
+        for j in range(taps):
+            rmat[k, j] = float(np.sum(d3[taps - k : taps - k + m] * d3[taps - j : taps - j + m]))
+    rmat += 1e-12 * np.trace(rmat) * np.eye(taps)
+    a = np.vstack([np.ones(taps), np.arange(taps, dtype=np.float64)])
+    b = np.array([1.0, delay_frames])
+    ri_at = np.linalg.solve(rmat, a.T)
+    h = ri_at @ np.linalg.solve(a @ ri_at, b)
+    y = np.zeros_like(x)
+    for k, c in enumerate(h):
+        y[k:] += c * x[: len(x) - k]
+        y[:k] += c * x[:1]
+    return y
 
 
 def vector_anchor(rt: HandRetargeter, kp: np.ndarray, norm_delta: float = 4e-3, scale: float = 1.0) -> np.ndarray:
@@ -216,6 +268,17 @@ def run_hand(
     gaps, gaps_best = pinch_gaps(q), pinch_gaps(best)
     anchor = ema(best, ANCHOR_ALPHA)
     gaps_anchor = pinch_gaps(anchor)
+    # bounds: what smoothing alone can reach from the per-frame optimum on this sequence
+    # the min-jerk causal FIR whose measured lag is 1 frame (its DC delay bisected)
+    lo_d, hi_d = -3.0, 1.0
+    for _ in range(12):
+        mid = 0.5 * (lo_d + hi_d)
+        if lag_frames(causal_min_jerk_fir(best, mid), best) <= 1.0:
+            lo_d = mid
+        else:
+            hi_d = mid
+    causal = np.clip(causal_min_jerk_fir(best, lo_d), rt.lower, rt.upper)
+    oracle = np.clip(zero_phase_lowpass(best, ORACLE_CUTOFF), rt.lower, rt.upper)
     vec = vector_anchor(rt, kp) if with_vector_anchor else np.full_like(q, np.nan)
     vec_anchor = ema(vec, ANCHOR_ALPHA)
     ms = lat * 1e3
@@ -245,6 +308,13 @@ def run_hand(
         "tracker_w": rt.tracker.w if rt.tracker is not None else 0.0,
         "a_accel": rt.a_accel,
         "best_jerk": jerk(best, fps),
+        "bound_causal_jerk": jerk(causal, fps),
+        "bound_causal_dc_delay_frames": lo_d,
+        "bound_causal_lag_frames": lag_frames(causal, best),
+        "bound_causal_tip_err_mm": tip_err(causal),
+        "oracle_jerk": jerk(oracle, fps),
+        "oracle_lag_frames": lag_frames(oracle, best),
+        "oracle_tip_err_mm": tip_err(oracle),
         "vector_anchor_jerk": jerk(vec_anchor, fps) if with_vector_anchor else float("nan"),
         "vector_anchor_lag_frames": lag_frames(vec_anchor, vec) if with_vector_anchor else float("nan"),
         "vector_raw_jerk": jerk(vec, fps),
@@ -310,6 +380,11 @@ def main() -> None:
         ("lag", "lag_frames", "{:.2f}"),
         ("anchor lag", "anchor_lag_frames", "{:.2f}"),
         ("anchor tip", "anchor_tip_err_mm", "{:.2f}"),
+        ("causal bound jerk", "bound_causal_jerk", "{:.1f}"),
+        ("(lag)", "bound_causal_lag_frames", "{:.2f}"),
+        ("(tip)", "bound_causal_tip_err_mm", "{:.2f}"),
+        ("oracle jerk", "oracle_jerk", "{:.1f}"),
+        ("(tip)", "oracle_tip_err_mm", "{:.2f}"),
         ("iters", "mean_iterations", "{:.2f}"),
     ]
     t.add_column("hand")

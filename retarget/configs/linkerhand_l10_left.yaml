@@ -23,16 +23,21 @@ weights: {a_align: 1.0, a_couple: 50.0, a_smooth: 0.001}
 sigma: 60.0
 tau: 0.84
 # coupling: one finger at a time (fingers whose gap exceeds the smallest by x fade as e^(-x/exclusive_m));
-#   per-finger factors on beta: thumb-index / thumb-middle are the precision pinches, ring / pinky
-#   oppositions cost more fingertip error than they gain on this hand.
-coupling: {exclusive_m: 0.01, weight_index: 1.0, weight_middle: 0.3, weight_ring: 0.05, weight_pinky: 0.05}
+#   per-finger factors on beta: thumb-index is the precision pinch. On this hand the thumb reaches the
+#   middle / ring tips only by leaving its alignment target: in a fist (operator gap ~35-40 mm, inside the
+#   activation band) their coupling cost ~0.7 mm of fingertip error on the real sequence, so middle is
+#   weak and ring / pinky are off.
+coupling: {exclusive_m: 0.01, weight_index: 1.0, weight_middle: 0.1, weight_ring: 0.0, weight_pinky: 0.0}
 # smoothing: output tracker (teledex.retarget.hand.JointTracker): a critically damped constant-velocity
 #   tracker on the joint angles, both poles at tracker_w; joints of a finger in an active pinch bypass it
-#   (min(1, pinch_bypass * beta_f)). Real-sequence trade-off on this family (bench/retarget.py docstring):
-#   larger tracker_w = less jerk, more lag and tip error; 0.7 keeps the lag under ~0.85 frames.
+#   (min(1, pinch_bypass * beta_f)). Tuned on a real 30 fps MediaPipe sequence (bench/retarget.py) for
+#   accuracy first: fingertips within 1 mm of the alignment optimum, lag < 1 frame, pinches <= 3 mm.
+#   Larger tracker_w = less jerk, more lag and tip error (tracker_w 0.7: about 1.8x less jerk, +0.8 mm). Jerk at the level of a
+#   3-4 frame low-pass is out of reach of any causal filter with <= 1 frame of lag on such data (the
+#   bench's causal bound); trade it here if smoother output matters more than fingertip accuracy.
 #   a_accel (1/rad^2, default 0): acceleration term |theta - (2 theta(t-1) - theta(t-2))|^2 in the QP; on the same
 #   curve as the tracker (slightly more jerk at equal lag), off. Optional speed-adaptive a_smooth:
 #   speed_ref_m (e.g. 0.004), speed_alpha (0.5), off.
-smoothing: {tracker_w: 0.7, pinch_bypass: 1.0}
+smoothing: {tracker_w: 0.4, pinch_bypass: 1.0}
 solver: {max_iter: 2, tol_rad: 0.001, damping: 1.0e-9, trust_rad: 0.6}
 guard: {min_confidence: 0.5, fade_frames: 5}
