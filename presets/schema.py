@@ -288,6 +288,13 @@ class HybridConfig:
     pitch, yaw; R = Rz Ry Rx); target positions are clamped into the base-frame box
     ``workspace_min_m`` .. ``workspace_max_m``; Cartesian speed capped at ``max_linear_m_s`` /
     ``max_angular_rad_s``, joint speed at ``velocity_limit_scale`` x the model's limits.
+    ``null_space_weight`` (dimensionless: rad^2 of orientation error accepted per rad^2 of joint
+    motion; 0 = exact 6-D tracking) pulls the arm towards its clutch-engage configuration in the
+    joint directions that rotate the end-effector by less than ``null_space_threshold`` rad per
+    rad of joint motion (near a wrist singularity: on the Piper with joint 5 small, joints 4 and 6
+    counter-rotating); there the operator's orientation is followed only partly instead of
+    spinning the wrist, while their position and the well-conditioned rotations are still
+    tracked exactly (see :func:`teledex.retarget.arm.weak_mode_metric`).
     Hand: ``hand_config`` a retargeter YAML (default: the one shipped with the hand model);
     ``max_failed_frames`` consecutive infeasible retargeting frames are held before the run stops.
     ``ready_pose``: arm joint targets (the arm's units, every joint) the arm first moves to in
@@ -304,6 +311,8 @@ class HybridConfig:
     velocity_limit_scale: float = 0.8
     workspace_min_m: tuple[float, float, float] = (-0.7, -0.7, 0.0)
     workspace_max_m: tuple[float, float, float] = (0.7, 0.7, 0.8)
+    null_space_weight: float = 0.3
+    null_space_threshold: float = 0.4
     hand_config: str | None = None
     max_failed_frames: int = 20
     ready_pose: tuple[float, ...] = ()
@@ -315,6 +324,8 @@ class HybridConfig:
         f.range("max_linear_m_s", self.max_linear_m_s, 0.001, 5.0)
         f.range("max_angular_rad_s", self.max_angular_rad_s, 0.001, 20.0)
         f.range("velocity_limit_scale", self.velocity_limit_scale, 0.01, 1.0)
+        f.range("null_space_weight", self.null_space_weight, 0.0, 100.0)
+        f.range("null_space_threshold", self.null_space_threshold, 0.01, 2.0)
         f.range("max_failed_frames", self.max_failed_frames, 1, 100000)
         for k in range(3):
             if self.workspace_min_m[k] >= self.workspace_max_m[k]:

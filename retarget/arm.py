@@ -15,7 +15,7 @@ ratchet the arm through a workspace larger than their own reach.
 Each tick one differential-IK step moves the joints towards the target: a dense ProxSuite QP
 over the joint step ``dq`` (rad) of the IK joints::
 
-    min_dq  || J dq - e ||^2_W + lambda ||dq||^2 + w_post || q + dq - q_post ||^2
+    min_dq  || J dq - e ||^2_W + lambda ||dq||^2 + || q + dq - q_eng ||^2_M
     s.t.    max(q_lo - q, -dq_max) <= dq <= min(q_hi - q, dq_max)        (box constraints)
 
 ``J`` is the 6 x n frame Jacobian of the end-effector in the LOCAL_WORLD_ALIGNED convention
@@ -23,7 +23,15 @@ over the joint step ``dq`` (rad) of the IK joints::
 pose error over one tick (position error m, orientation error ``log3(R_target R^T)`` rad, each
 capped by the Cartesian speed limits times the tick period), ``W`` the task weights,
 ``dq_max = v_max * dt`` the joint velocity limits over one tick, ``q_lo`` / ``q_hi`` the joint
-position limits shrunk by a margin. :func:`build_ik_problem` is the pure problem builder;
+position limits shrunk by a margin. ``q_eng`` is the joint configuration at the clutch engage
+and ``M`` the null-space pull (:func:`weak_mode_metric`): a 6-joint arm has no exact null space,
+but near a wrist singularity (Piper: joint 5 small, axes 4 and 6 nearly aligned) one joint
+direction - 4 and 6 counter-rotating - turns the end-effector very little, and exact 6-D
+tracking of a small wrist yaw spins the wrist by several times that angle. ``M`` acts only on
+such directions (joint motion that rotates the end-effector by less than
+``null_space_threshold`` rad per rad), so there the arm follows the operator's orientation only
+partly; position and the well-conditioned rotations are tracked exactly, and holding still with
+the clutch engaged is a fixed point (no drift). :func:`build_ik_problem` is the pure problem builder;
 :class:`DiffIkSolver` holds the QP object (reused, warm-started, iteration cap) and
 :class:`CartesianArmController` the clutch and the integrated joint command.
 """
@@ -124,6 +132,28 @@ def step_bounds(
     return lb, ub
 
 
+def weak_mode_metric(J: np.ndarray, task_weight: np.ndarray, sigma0: float, weight: float) -> np.ndarray:
+    """(n, n) PSD metric that regularises only the joint directions the task barely sees.
+
+    With ``J^T W J = V diag(s_i^2) V^T`` (``s_i`` the singular values of the weighted
+    Jacobian ``W^1/2 J``; joint directions beyond the 6 task rows have ``s_i = 0``) the metric is
+    ``weight * V diag(phi_i) V^T`` with ``phi_i = max(0, 1 - s_i^2 / sigma0^2)``: full weight
+    in an exact null space, fading to 0 at ``s_i = sigma0``, nothing on the well-conditioned
+    directions (those are tracked exactly). ``sigma0`` is in the weighted task units (sqrt of
+    ``task_weight`` x m or rad per rad of joint motion); ``weight`` in 1/rad^2. A continuous
+    function of ``J^T W J`` (no SVD sign or ordering ambiguity).
+    """
+    J = np.asarray(J, dtype=np.float64)
+    n = J.shape[1]
+    if weight <= 0.0 or sigma0 <= 0.0:
+        return np.zeros((n, n))
+    JW = J.T * np.asarray(task_weight, dtype=np.float64)
+    s2, V = np.linalg.eigh(JW @ J)
+    phi = np.clip(1.0 - np.maximum(s2, 0.0) / sigma0**2, 0.0, 1.0)
+    M: np.ndarray = (V * (weight * phi)) @ V.T
+    return 0.5 * (M + M.T)
+
+
 def build_ik_problem(
     J: np.ndarray,
     err: np.ndarray,
@@ -135,6 +165,8 @@ def build_ik_problem(
     damping: float = 1e-4,
     q_posture: np.ndarray | None = None,
     posture_weight: float = 0.0,
+    posture_metric: np.ndarray | None = None,
+    posture_scale: float = 1.0,
 ) -> IkProblem:
     """The QP of one differential-IK step (see the module docstring); pure, no state.
 
@@ -142,8 +174,11 @@ def build_ik_problem(
     step (m, rad); ``q`` (n,) the current joints (rad); ``q_lo`` / ``q_hi`` position limits
     (rad), ``dq_max`` (n,) the largest step per joint (rad); ``task_weight`` (6,) weights of
     the linear (1/m^2) and angular (1/rad^2) rows; ``damping`` (Levenberg-Marquardt) on
-    ``|dq|^2``; ``q_posture`` a rest posture pulled towards with ``posture_weight`` (a
-    tie-breaker in the null space; keep it small).
+    ``|dq|^2``. The posture term ``|q + dq - q_posture|^2_M`` with
+    ``M = posture_weight I + posture_metric`` (1/rad^2; e.g. :func:`weak_mode_metric`) pulls
+    towards ``q_posture`` (rad); its error ``q_posture - q`` is scaled by ``posture_scale``
+    (the factor the orientation error was capped by) so that the balance between the task
+    error and the posture - the steady state - does not depend on the speed caps or the rate.
     """
     J = np.asarray(J, dtype=np.float64)
     n = J.shape[1]
@@ -151,10 +186,13 @@ def build_ik_problem(
         raise ValueError(f"IK problem: J must be (6, n), err (6,), q (n,); got {J.shape}, {np.shape(err)}, {np.shape(q)}")
     W = np.asarray(task_weight, dtype=np.float64)
     JW = J.T * W  # (n, 6) = J^T diag(W)
-    H = JW @ J + (damping + posture_weight) * np.eye(n)
+    M = posture_weight * np.eye(n)
+    if posture_metric is not None:
+        M = M + np.asarray(posture_metric, dtype=np.float64)
+    H = JW @ J + damping * np.eye(n) + M
     g = -JW @ np.asarray(err, dtype=np.float64)
-    if q_posture is not None and posture_weight > 0.0:
-        g = g - posture_weight * (np.asarray(q_posture, dtype=np.float64) - q)
+    if q_posture is not None:
+        g = g - M @ (float(posture_scale) * (np.asarray(q_posture, dtype=np.float64) - q))
     lb, ub = step_bounds(np.asarray(q, dtype=np.float64), np.asarray(q_lo), np.asarray(q_hi), np.asarray(dq_max))
     return IkProblem(H=H, g=g, lb=lb, ub=ub)
 
@@ -225,7 +263,20 @@ class ArmControlConfig:
     position is clamped into. ``velocity_limit_scale``: fraction of the model's joint velocity
     limits used; ``limit_margin_rad``: the position limits are shrunk by this much.
     ``task_weight_pos`` (1/m^2) / ``task_weight_rot`` (1/rad^2) weigh the position and
-    orientation rows; ``iterations`` IK steps per tick (each one QP).
+    orientation rows (1 mm of position error costs as much as 10 mrad of orientation error);
+    ``iterations`` IK steps per tick (each one QP).
+
+    ``null_space_weight`` (dimensionless: rad^2 of orientation error accepted per rad^2 of
+    joint motion, i.e. the pull's weight in units of ``task_weight_rot``) and
+    ``null_space_threshold`` (rad of end-effector rotation per rad of joint motion, in the
+    task metric normalised by ``task_weight_rot``): the pull towards the engage configuration in
+    the joint directions the task barely sees (see :func:`weak_mode_metric`). On the Piper near
+    the ready pose that is joints 4 and 6 turning in opposite directions (joint 5 small: their
+    axes nearly aligned), which rotates the flange only ~0.18 rad per rad; exact 6-D tracking of
+    a small wrist yaw then spins the wrist. With the pull that motion is mostly not made (a
+    direction of gain ``s`` is followed by the fraction ``s^2 / (s^2 + weight (1 - s^2 /
+    threshold^2))``); 0 = exact 6-D tracking. ``posture_weight`` (1/rad^2) is a tiny uniform
+    tie-breaker towards the same configuration.
     """
 
     ee_frame: str = "flange"
@@ -239,9 +290,11 @@ class ArmControlConfig:
     workspace_min_m: tuple[float, float, float] = (-0.7, -0.7, 0.0)
     workspace_max_m: tuple[float, float, float] = (0.7, 0.7, 0.8)
     task_weight_pos: float = 1.0
-    task_weight_rot: float = 0.09
+    task_weight_rot: float = 0.0025
     damping: float = 1e-5
-    posture_weight: float = 1e-6
+    posture_weight: float = 1e-8
+    null_space_weight: float = 0.3
+    null_space_threshold: float = 0.4
     iterations: int = 1
     max_qp_iter: int = 200
 
@@ -361,10 +414,15 @@ class CartesianArmController:
         self._T_op0 = self._T_ee0 = self._target = None
 
     def engage(self, wrist_pose: np.ndarray) -> None:
-        """Anchor: the operator's pose now <-> the end-effector pose at the current command."""
+        """Anchor: the operator's pose now <-> the end-effector pose at the current command.
+
+        The posture the IK is pulled towards (null-space pull, tie-breaker) is re-anchored at the
+        current command too, so engaging never moves the arm by itself.
+        """
         if self.q_cmd is None:
             raise TeledexError("arm controller: reset(q_measured) before engaging")
         self._T_op0 = np.asarray(wrist_pose, dtype=np.float64).copy()
+        self.q_posture = self.q_cmd.copy()
         self._T_ee0 = self.fk(self.q_cmd)
         self._target = self._T_ee0.copy()
         self.engaged = True
@@ -404,10 +462,18 @@ class CartesianArmController:
             T = self.fk(q)
             e = pose_error(target, T)
             e[:3] = _cap_norm(e[:3], cfg.max_linear_m_s * self.dt_s)
-            e[3:] = _cap_norm(e[3:], cfg.max_angular_rad_s * self.dt_s)
+            rot = float(np.linalg.norm(e[3:]))
+            cap_rot = cfg.max_angular_rad_s * self.dt_s
+            scale = 1.0 if rot <= cap_rot else cap_rot / rot
+            e[3:] *= scale
+            J = self.jacobian(q)
+            # in orientation units: rows weighted relative to the orientation rows, the pull
+            # weight relative to the orientation weight
+            wr = cfg.task_weight_rot
+            metric = wr * weak_mode_metric(J, self.task_weight / wr, cfg.null_space_threshold, cfg.null_space_weight)
             prob = build_ik_problem(
-                self.jacobian(q), e, q, lo, hi, self.dq_max, self.task_weight,
-                cfg.damping, self.q_posture, cfg.posture_weight,
+                J, e, q, lo, hi, self.dq_max, self.task_weight,
+                cfg.damping, self.q_posture, cfg.posture_weight, metric, scale,
             )
             q = q + self.solver.solve(prob)
         self.q_cmd = q

@@ -95,7 +95,8 @@ class HybridStrategy:
             operator_to_base_rpy_deg=hy.operator_to_base_rpy_deg, follow_orientation=hy.follow_orientation,
             max_linear_m_s=hy.max_linear_m_s, max_angular_rad_s=hy.max_angular_rad_s,
             velocity_limit_scale=hy.velocity_limit_scale, workspace_min_m=hy.workspace_min_m,
-            workspace_max_m=hy.workspace_max_m,
+            workspace_max_m=hy.workspace_max_m, null_space_weight=hy.null_space_weight,
+            null_space_threshold=hy.null_space_threshold,
         )
         try:
             self.arm_ctrl = CartesianArmController(arm_model, cfg, rate_hz=preset.control.rate_hz)

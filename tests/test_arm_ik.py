@@ -131,7 +131,9 @@ def test_no_motion_without_clutch_and_no_jump_on_engage() -> None:
 
 
 def test_engaged_arm_follows_relative_wrist_motion_scaled_and_rotated() -> None:
-    c = _ctrl(position_scale=0.5, operator_to_base_rpy_deg=(0.0, 0.0, 90.0))
+    # exact 6-D tracking (no null-space pull): a sideways move at Q0 needs joints 4/6 to undo
+    # joint 1's yaw; with the default pull the hand yaws instead (test_null_space_pull_*)
+    c = _ctrl(position_scale=0.5, operator_to_base_rpy_deg=(0.0, 0.0, 90.0), null_space_weight=0.0)
     ee0 = c.fk(Q0)
     w0 = _pose((0.1, 0.2, 1.0))
     _run(c, w0, 2)
@@ -143,7 +145,9 @@ def test_engaged_arm_follows_relative_wrist_motion_scaled_and_rotated() -> None:
 
 
 def test_orientation_follows_the_wrist_rotation() -> None:
-    c = _ctrl()
+    # exact 6-D tracking: a yaw about the vertical at Q0 is joints 4/6 counter-rotating, which
+    # the default null-space pull mostly declines (test_null_space_pull_*)
+    c = _ctrl(null_space_weight=0.0)
     ee0 = c.fk(Q0)
     _run(c, _pose(), 2)
     q = _run(c, _pose(w=(0.0, 0.0, 0.25)), 200)
