@@ -41,10 +41,14 @@ hybrid:
   max_linear_m_s: 0.6
   max_angular_rad_s: 2.5
   velocity_limit_scale: 0.8
+  # near the wrist singularity (joint 5 small: axes 4 and 6 nearly aligned) follow the wrist's
+  # orientation only partly instead of counter-rotating joints 4 and 6; 0 = exact 6-D tracking
+  null_space_weight: 0.3          # rad^2 of orientation error accepted per rad^2 of joint motion
+  null_space_threshold: 0.4       # joint directions turning the flange < 0.4 rad/rad are damped
   workspace_min_m: [-0.6, -0.6, 0.02]
   workspace_max_m: [0.6, 0.6, 0.7]
   max_failed_frames: 20
-  ready_pose: [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.0]   # flange forward at 0.38 m, tool down 24 deg
+  ready_pose: [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.0]   # flange 0.20 m forward, 0.38 m up, tool down 24 deg
   ready_speed_rad_s: 0.8
 record:
   rate_hz: 30

@@ -15,7 +15,7 @@ from rich.table import Table
 
 from teledex.teleop import TeleopSession, TeleopSummary, TickResult
 
-_RECEIVED_KEYS = ("valid", "sets", "positions_rx", "frames_rx")
+_RECEIVED_KEYS = ("valid", "sets", "positions_rx", "frames_rx", "frames")
 _FLAG_PREFIXES = ("malformed", "unknown_id", "out_of_order", "wrong_device", "error_frame", "dropped", "missing_side",
                   "seq_reset", "faults", "timeout")
 

@@ -16,6 +16,7 @@ from teledex.retarget.arm import (
     pose_error,
     rpy_to_matrix,
     step_bounds,
+    weak_mode_metric,
 )
 
 Q0 = np.array([0.0, 1.0, -1.0, 0.0, 0.5, 0.0])
@@ -213,3 +214,95 @@ def test_wrist_pose_none_holds_the_target() -> None:
 def test_unknown_frame_is_named() -> None:
     with pytest.raises(Exception, match="no frame 'nope'"):
         CartesianArmController("piper", ArmControlConfig(ee_frame="nope"))
+
+
+# -- the null-space pull (Piper wrist near the ready pose) --------------------------------------
+
+#: the sim clip's reach: 8 cm forward, 5 cm down, the wrist yawing 0.12 rad about the vertical
+REACH = ((0.08, 0.0, -0.05), (0.0, 0.0, 0.12))
+
+
+def _reach_path(c: CartesianArmController, n: int = 150) -> np.ndarray:
+    """Engage at Q0 and move the wrist smoothly through REACH in ``n`` ticks; (n, 6) joints."""
+    _run(c, _pose(), 2)
+    p, w = np.array(REACH[0]), np.array(REACH[1])
+    out = []
+    for k in range(n):
+        s = min(1.0, (k + 1) / (0.8 * n))
+        out.append(c.step(_pose(tuple(s * p), tuple(s * w)), True, Q0))
+    return np.array(out)
+
+
+def test_exact_tracking_spins_the_wrist_at_the_ready_pose() -> None:
+    # the reproduction: a 0.12 rad wrist yaw, tracked exactly, turns joints 4 and 6 ~0.7 rad
+    # in opposite directions (joint 5 = 0.5: their axes nearly aligned)
+    qs = _reach_path(_ctrl(null_space_weight=0.0))
+    d = qs[-1] - Q0
+    assert d[3] > 0.5 and d[5] < -0.5
+
+
+def test_null_space_pull_keeps_the_wrist_still_for_a_small_wrist_motion() -> None:
+    c = _ctrl()
+    ee0 = c.fk(Q0)
+    qs = _reach_path(c)
+    dq = np.abs(qs - Q0)
+    assert dq[:, 3].max() < 0.1 and dq[:, 5].max() < 0.1, dq.max(axis=0)
+    q = _run(c, _pose(*REACH), 100)
+    # the position is still tracked (sub-mm); the yaw only partly
+    np.testing.assert_allclose(c.fk(q)[:3, 3] - ee0[:3, 3], REACH[0], atol=1e-3)
+    # a sideways move: joint 1 does it, the wrist barely counter-rotates, the hand yaws with it
+    c2 = _ctrl()
+    q2 = _run(c2, _pose(), 2)
+    q2 = _run(c2, _pose((0.0, 0.04, 0.0)), 200)
+    np.testing.assert_allclose(c2.fk(q2)[:3, 3] - ee0[:3, 3], [0.0, 0.04, 0.0], atol=1e-3)
+    assert abs(q2[3] - Q0[3]) < 0.15 and abs(q2[5] - Q0[5]) < 0.15
+
+
+def test_null_space_pull_leaves_well_conditioned_motion_exact() -> None:
+    c = _ctrl()
+    ee0 = c.fk(Q0)
+    _run(c, _pose(), 2)
+    # pitch (joint 5 with 2 and 3) and a forward / down move: nothing to damp there
+    q = _run(c, _pose((0.06, 0.0, -0.04), (0.0, 0.2, 0.0)), 200)
+    ee = c.fk(q)
+    np.testing.assert_allclose(ee[:3, 3] - ee0[:3, 3], [0.06, 0.0, -0.04], atol=5e-4)
+    np.testing.assert_allclose(log3(ee[:3, :3] @ ee0[:3, :3].T), [0.0, 0.2, 0.0], atol=2e-3)
+
+
+def test_holding_still_with_the_clutch_engaged_does_not_drift() -> None:
+    c = _ctrl()
+    q = _run(c, _pose(), 300)  # engaged at Q0, 3 s still
+    np.testing.assert_allclose(q, Q0, atol=1e-9)
+    # after a move the pull and the task error balance: a fixed point, not a slow creep
+    _reach_path(c)
+    q1 = _run(c, _pose(*REACH), 100)
+    seen = []
+    for _ in range(300):
+        seen.append(c.step(_pose(*REACH), True, Q0))
+    assert np.abs(np.array(seen) - q1).max() < 1e-4
+    # tracking jitter (0.5 mm, 3 mrad) while the operator holds still: no wandering either
+    c2 = _ctrl()
+    _run(c2, _pose(), 2)
+    rng = np.random.default_rng(4)
+    qs = np.array([
+        c2.step(_pose(tuple(rng.normal(scale=5e-4, size=3)), tuple(rng.normal(scale=3e-3, size=3))), True, Q0)
+        for _ in range(300)
+    ])
+    assert np.abs(qs - Q0).max() < 0.03 and np.abs(qs[-50:].mean(axis=0) - Q0).max() < 0.01
+
+
+def test_weak_mode_metric_acts_only_below_the_threshold() -> None:
+    W = np.ones(6)
+    assert not np.any(weak_mode_metric(np.eye(6), W, 0.5, 1.0))  # all singular values 1 > 0.5
+    # a 7-joint arm: the exact null-space direction gets the full weight
+    J = np.hstack([np.eye(6), np.zeros((6, 1))])
+    M = weak_mode_metric(J, W, 0.5, 2.0)
+    np.testing.assert_allclose(M, M.T)
+    np.testing.assert_allclose(M[6, 6], 2.0)
+    np.testing.assert_allclose(M[:6, :6], 0.0, atol=1e-12)
+    # a direction of gain 0.25 with threshold 0.5: weight * (1 - 0.25^2 / 0.5^2)
+    J2 = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, 0.25])
+    M2 = weak_mode_metric(J2, W, 0.5, 1.0)
+    np.testing.assert_allclose(M2[5, 5], 0.75)
+    assert np.all(np.linalg.eigvalsh(M2) >= -1e-12)
+    assert not np.any(weak_mode_metric(J2, W, 0.5, 0.0))

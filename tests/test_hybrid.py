@@ -138,6 +138,42 @@ def test_engaged_arm_follows_the_wrist_and_the_clutch_is_held_between_intents(cl
     assert s.counters["engages"] == 1
 
 
+def _moved(it: Intent, dp_m: tuple[float, float, float], yaw_rad: float) -> Intent:
+    """``it`` with the wrist moved by ``dp_m`` and turned by ``yaw_rad`` about the vertical (operator world)."""
+    assert it.wrist_pose is not None
+    T = it.wrist_pose.copy()
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ T[:3, :3]
+    T[:3, 3] += dp_m
+    return Intent(t_capture_ns=0, source="vr", keypoints=it.keypoints, wrist_pose=T, buttons=dict(it.buttons),
+                  seq=it.seq, confidence=it.confidence)
+
+
+def test_engaged_at_the_ready_pose_the_wrist_does_not_spin(clip) -> None:  # type: ignore[no-untyped-def]
+    # the clip's reach right after engaging: 8 cm forward, 5 cm down, a 0.12 rad wrist yaw.
+    # Tracked exactly this turned joints 4 and 6 ~0.7 rad in opposite directions (joint 5 = 0.5)
+    s, q = _ready_strategy(clip)
+    ee0 = s.arm_ctrl.fk(q[:6])
+    it0 = _intent(clip, 2.0, clutch=True)
+    s.step({"hand": it0}, _measured(s, q))
+    assert s.arm_ctrl.engaged
+    worst = np.zeros(7)
+    for k in range(400):
+        a = min(1.0, k / 150.0)
+        out = s.step({"hand": _moved(it0, (0.08 * a, 0.0, -0.05 * a), 0.12 * a)}, _measured(s, q))
+        q = out["arm"]
+        worst = np.maximum(worst, np.abs(q - READY))
+    assert worst[3] < 0.1 and worst[5] < 0.1, worst
+    np.testing.assert_allclose(s.arm_ctrl.fk(q[:6])[:3, 3] - ee0[:3, 3], [0.08, 0.0, -0.05], atol=2e-3)
+    # the operator holds still, clutch engaged, 3 s: the arm stays put
+    held = q.copy()
+    for _ in range(300):
+        q = s.step({"hand": _moved(it0, (0.08, 0.0, -0.05), 0.12)}, _measured(s, q))["arm"]
+    np.testing.assert_allclose(q, held, atol=1e-4)
+    with pytest.raises(PresetError, match="null_space_weight"):
+        load_preset("piper_o6_vr", ["hybrid.null_space_weight=-1"])
+
+
 def test_losing_tracking_releases_the_clutch_and_holds_the_hand(clip) -> None:  # type: ignore[no-untyped-def]
     s, q = _ready_strategy(clip)
     out = s.step({"hand": _intent(clip, 4.5, clutch=True)}, _measured(s, q))  # the grasp pose
@@ -228,5 +264,12 @@ def test_end_to_end_in_sim_the_arm_follows_the_headset() -> None:
         assert s.frames["operator.hand"] > 200 and strat.counters["hand_solved"] > 200
 
 
-def test_cli_teleop_vr_preset_runs() -> None:
+def test_cli_teleop_vr_preset_runs(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["teleop", "--preset", "piper_l10_vr", "--sim", "--duration", "1.5", "--physics", "kinematic"]) == 0
+    assert "operator.hand: received valid=" in capsys.readouterr().out
+
+
+def test_cli_teleop_webcam_summary_counts_the_frames_received(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["teleop", "--preset", "piper_o6_webcam", "--sim", "--duration", "1.0", "--physics", "kinematic"]) == 0
+    out = capsys.readouterr().out
+    assert "operator.hand: received frames=" in out and "received -" not in out, out
