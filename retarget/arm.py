@@ -263,7 +263,7 @@ class ArmControlConfig:
     position is clamped into. ``velocity_limit_scale``: fraction of the model's joint velocity
     limits used; ``limit_margin_rad``: the position limits are shrunk by this much.
     ``task_weight_pos`` (1/m^2) / ``task_weight_rot`` (1/rad^2) weigh the position and
-    orientation rows (1 mm of position error costs as much as 10 mrad of orientation error);
+    orientation rows (1 mm of position error costs as much as 20 mrad of orientation error);
     ``iterations`` IK steps per tick (each one QP).
 
     ``null_space_weight`` (dimensionless: rad^2 of orientation error accepted per rad^2 of
