@@ -54,11 +54,11 @@ def _bones(kp: np.ndarray) -> np.ndarray:
 def test_clip_detector_gives_the_clips_hand_in_the_canonical_frame(clip) -> None:  # type: ignore[no-untyped-def]
     det = ClipLandmarkDetector(clip)
     det.open()
-    t_static = 16.0
-    det._t0 = time.monotonic() - t_static  # play the static segment (the pose is constant there)
+    det.cue("static")  # play the static segment (the pose is constant there)
+    t_static = det.clip_time()
     d = det.detect(np.zeros((48, 64, 3), np.uint8), 0)[0]
     kp, pose = detection_to_pose(d, 65.0, 4 / 3, 0.5)
-    k = int(t_static * clip.rate_hz)
+    k = int(round(t_static * clip.rate_hz))
     ref = to_wrist_frame(clip.mediapipe_world(k))
     np.testing.assert_allclose(kp, ref, atol=2e-3)  # same chirality, same shape
     assert not np.allclose(kp, mirror_canonical(ref), atol=2e-3)

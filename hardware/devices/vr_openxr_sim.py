@@ -31,7 +31,7 @@ import numpy as np
 
 from teledex.hardware.devices.vr_openxr import HAND_KEYS, N_JOINTS, TRANSPORTS
 from teledex.hardware.devices.websocket import OP_TEXT, WebSocketClient, WebSocketError
-from teledex.hardware.sim.keypoint_clips import KeypointClip
+from teledex.hardware.sim.keypoint_clips import ClipCursor, KeypointClip
 from teledex.hardware.sim.udp_sender import PacedUdpSender
 
 
@@ -104,8 +104,6 @@ class VrOpenXRSimulator(PacedUdpSender):
         reconnect_s: float = 0.1,
     ) -> None:
         super().__init__(host, port, rate_hz, jitter_s, seed)
-        if speed <= 0:
-            raise ValueError("speed must be > 0")
         if transport not in TRANSPORTS:
             raise ValueError(f"transport must be 'udp' or 'websocket', got {transport!r}")
         self.transport = transport
@@ -120,29 +118,20 @@ class VrOpenXRSimulator(PacedUdpSender):
             raise ValueError(f"side must be 'left' or 'right', got {self.side!r}")
         self.clip = clip
         self.clock_offset_ns = int(clock_offset_ns)
-        self.speed = float(speed)
-        self._lock = threading.Lock()
-        self._window: tuple[float, float] | None = None
-        self._t0 = time.monotonic() - float(start_s)
-        self.segment: str | None = None
+        self.cursor = ClipCursor(clip, speed, start_s)
 
     # -- control ---------------------------------------------------------------------------------
     def cue(self, segment: str | None) -> None:
         """Play only ``segment`` (looping inside it) from its start; None: the whole clip."""
-        with self._lock:
-            self._window = None if segment is None else self.clip.segment(segment)
-            self.segment = segment
-            self._t0 = time.monotonic()
+        self.cursor.cue(segment)
+
+    @property
+    def segment(self) -> str | None:
+        return self.cursor.segment
 
     def clip_time(self, now_s: float | None = None) -> float:
         """The clip time (s) being played at monotonic time ``now_s``."""
-        now = time.monotonic() if now_s is None else now_s
-        with self._lock:
-            el = (now - self._t0) * self.speed
-            if self._window is None:
-                return el % self.clip.duration_s
-            a, b = self._window
-            return a + (el % max(b - a, 1e-6))
+        return self.cursor.clip_time(now_s)
 
     def packet(self, now_s: float | None = None) -> bytes:
         """The datagram for monotonic time ``now_s`` (default: now)."""

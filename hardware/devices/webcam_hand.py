@@ -189,36 +189,27 @@ class ClipLandmarkDetector:
     def __init__(
         self, clip: Any, hfov_deg: float = 65.0, aspect: float = 4 / 3, distance_m: float = 0.6, speed: float = 1.0,
     ) -> None:
-        if speed <= 0:
-            raise ValueError("speed must be > 0")
+        from teledex.hardware.sim.keypoint_clips import ClipCursor
+
         self.clip = clip
         self.hfov_deg, self.aspect, self.distance_m = hfov_deg, aspect, distance_m
         self.speed = float(speed)
-        self.segment: str | None = None
-        self._window: tuple[float, float] | None = None
-        self._lock = threading.Lock()
-        self._t0 = 0.0
+        self.cursor = ClipCursor(clip, speed)
 
     def open(self) -> None:
-        self._t0 = time.monotonic()
+        self.cursor.cue(None)  # play from the start
 
     def cue(self, segment: str | None) -> None:
         """Play only ``segment`` (looping inside it) from its start; None: the whole clip."""
-        window = None if segment is None else self.clip.segment(segment)
-        with self._lock:
-            self._window = window
-            self.segment = segment
-            self._t0 = time.monotonic()
+        self.cursor.cue(segment)
+
+    @property
+    def segment(self) -> str | None:
+        return self.cursor.segment
 
     def clip_time(self, now_s: float | None = None) -> float:
         """The clip time (s) shown at monotonic time ``now_s`` (default: now)."""
-        now = time.monotonic() if now_s is None else now_s
-        with self._lock:
-            el = (now - self._t0) * self.speed
-            if self._window is None:
-                return el  # KeypointClip.sample loops
-            a, b = self._window
-            return a + (el % max(b - a, 1e-6))
+        return self.cursor.clip_time(now_s)
 
     def detect(self, rgb: np.ndarray, t_ns: int) -> list[HandDetection]:
         from teledex.hardware.sim.keypoint_clips import OPENXR_TO_MEDIAPIPE, ROBOT_TO_UNITY

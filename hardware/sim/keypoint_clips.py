@@ -28,6 +28,8 @@ right one mirrored in the operator's sagittal plane).
 from __future__ import annotations
 
 import argparse
+import threading
+import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -357,6 +359,45 @@ class KeypointClip:
         """(21, 3) MediaPipe-order keypoints of frame ``k`` in the robot-style world frame (m)."""
         p_u = self.positions_m[k][list(OPENXR_TO_MEDIAPIPE)]
         return p_u @ ROBOT_TO_UNITY  # p_r = M^T p_u, row-wise
+
+
+class ClipCursor:
+    """Where a replay of ``clip`` is: monotonic time -> clip time (s), played at ``speed``.
+
+    It loops over the whole clip or, after ``cue(segment)``, inside one named segment from its
+    start (``teledex calibrate --sim`` holds the pose it asks for this way). ``start_s``: the clip
+    time at construction. Thread-safe: the simulators' send / detect
+    threads read it while the calibration flow cues it.
+    """
+
+    def __init__(self, clip: KeypointClip, speed: float = 1.0, start_s: float = 0.0) -> None:
+        if speed <= 0:
+            raise ValueError("speed must be > 0")
+        self.clip = clip
+        self.speed = float(speed)
+        self.segment: str | None = None
+        self._window: tuple[float, float] | None = None
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic() - float(start_s) / self.speed
+
+    def cue(self, segment: str | None) -> None:
+        """Play only ``segment`` (looping inside it) from its start; None: the whole clip."""
+        window = None if segment is None else self.clip.segment(segment)
+        with self._lock:
+            self._window = window
+            self.segment = segment
+            self._t0 = time.monotonic()
+
+    def clip_time(self, now_s: float | None = None) -> float:
+        """The clip time (s) being played at monotonic time ``now_s`` (default: now)."""
+        now = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            el = (now - self._t0) * self.speed
+            if self._window is None:
+                dur = self.clip.duration_s
+                return el % dur if dur > 0 else 0.0
+            a, b = self._window
+            return a + (el % max(b - a, 1e-6))
 
 
 def clip_path(name: str) -> Path:
