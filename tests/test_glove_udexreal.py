@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import socket
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from waiting import wait_until as _wait
 
 from teledex.hardware.devices.glove_udexreal import (
     MalformedPacket,
@@ -47,15 +47,6 @@ def _packet(
     if ts is not None:
         dev["TimestampMs"] = ts
     return json.dumps({device: dev}).encode()
-
-
-def _wait(pred: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 def test_parse_valid_packet() -> None:

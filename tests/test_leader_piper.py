@@ -5,11 +5,11 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable
 
 import can
 import numpy as np
 import pytest
+from waiting import wait_until
 
 from teledex.hardware.arms import piper_protocol as pp
 from teledex.hardware.arms.piper_sim import PiperLeaderSimulator
@@ -22,15 +22,6 @@ _ids = itertools.count()
 # quantization: 0.001 deg on the joints, 0.001 mm on the gripper (half a step after rounding)
 Q_TOL = np.array([math.radians(0.0005) + 1e-12] * 6 + [0.5e-6 + 1e-12])
 RATE_HZ = 100.0
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 @pytest.fixture

@@ -5,11 +5,12 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import can
 import numpy as np
 import pytest
+from waiting import wait_until as _wait
 
 from teledex.hardware.errors import DeviceInitError, DeviceTimeout, DeviceUnavailable, NotConnected
 from teledex.hardware.hands.linkerhand import LinkerHand
@@ -21,15 +22,6 @@ O6R = get_spec("O6", "right")
 
 def _chan() -> str:
     return f"lh-{uuid.uuid4().hex[:10]}"
-
-
-def _wait(pred: Callable[[], bool], timeout_s: float = 3.0, period_s: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(period_s)
-    return pred()
 
 
 @pytest.fixture

@@ -5,11 +5,12 @@ from __future__ import annotations
 import itertools
 import random
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import can
 import numpy as np
 import pytest
+from waiting import wait_until
 
 from teledex.hardware.arms import piper_protocol as pp
 from teledex.hardware.arms.piper import PiperArm
@@ -20,15 +21,6 @@ from teledex.hardware.roles import Arm
 FEEDBACK_HZ = 100.0
 LOWSPEED_HZ = 40.0
 _ids = itertools.count()
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 3.0, period_s: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(period_s)
-    return pred()
 
 
 @pytest.fixture

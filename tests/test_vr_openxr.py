@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from waiting import wait_until as _wait
 
 from teledex.hardware.devices.vr_openxr import (
     CONF_INFERRED,
@@ -43,15 +44,6 @@ def _frame(clip, t_s: float) -> dict:  # type: ignore[no-untyped-def]
 def _send(port: int, data: bytes) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.sendto(data, ("127.0.0.1", port))
-
-
-def _wait(pred, timeout_s: float = 2.0) -> bool:  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 # -- frames ---------------------------------------------------------------------------------------

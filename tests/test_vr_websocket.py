@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from waiting import wait_until as _wait
 
 from teledex.hardware.devices import websocket as ws
 from teledex.hardware.devices.vr_openxr import VrOpenXRHand
@@ -51,15 +52,6 @@ MASK = b"\x37\xfa\x21\x3d"  # the masking key of the RFC 6455 §5.7 examples
 @pytest.fixture(scope="module")
 def clip():  # type: ignore[no-untyped-def]
     return load_keypoint_clip("openxr_hand_right")
-
-
-def _wait(pred, timeout_s: float = 2.0) -> bool:  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return bool(pred())
 
 
 def _packet(clip, seq: int, t_s: float = 1.0, pad: int = 0) -> bytes:  # type: ignore[no-untyped-def]
