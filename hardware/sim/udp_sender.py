@@ -3,7 +3,8 @@
 A subclass builds one datagram in ``packet(now_s)`` (``now_s`` = ``time.monotonic()`` at the
 send); this base sends it to ``host:port`` at ~``rate_hz`` with a uniform send-time jitter of
 +-``jitter_s``, counts ``sent`` and ``seq``, never bursts after falling behind, and offers
-``start()`` / ``stop()`` / ``pause()`` / ``resume()`` and context-manager use.
+``pause()`` / ``resume()``; ``start()`` / ``stop()`` / context-manager use come from
+:class:`~teledex.hardware.sim.sim_thread.SimThread`.
 """
 
 from __future__ import annotations
@@ -12,24 +13,24 @@ import random
 import socket
 import threading
 import time
-from types import TracebackType
-from typing import ClassVar, Self
+from typing import ClassVar
+
+from teledex.hardware.sim.sim_thread import SimThread
 
 
-class PacedUdpSender:
+class PacedUdpSender(SimThread):
     thread_name: ClassVar[str] = "udp-sim"
 
     def __init__(self, host: str, port: int, rate_hz: float, jitter_s: float, seed: int | None) -> None:
         if rate_hz <= 0:
             raise ValueError("rate_hz must be > 0")
+        super().__init__(self.thread_name)
         self.host = host
         self.port = int(port)
         self.rate_hz = float(rate_hz)
         self.jitter_s = float(jitter_s)
         self._rng = random.Random(seed)
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._paused = threading.Event()
         self.sent = 0
         self.seq = 0
@@ -46,24 +47,10 @@ class PacedUdpSender:
             raise OSError("sender stopped")
         sock.sendto(data, (self.host, self.port))
 
-    def _on_start(self) -> None:
-        """Called by ``start()`` before the thread runs (e.g. to anchor the clip time)."""
-
-    def start(self) -> Self:
-        if self._thread is not None:
-            return self
+    def _open_io(self) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._stop.clear()
-        self._on_start()
-        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _close_io(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
@@ -74,14 +61,6 @@ class PacedUdpSender:
 
     def resume(self) -> None:
         self._paused.clear()
-
-    def __enter__(self) -> Self:
-        return self.start()
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.stop()
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
