@@ -30,6 +30,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from teledex.hardware.errors import PresetError
+from teledex.hardware.sim.sim_thread import SimThread
 from teledex.presets.schema import SIM_FAULT_SOURCES, SimFault
 
 __all__ = [
@@ -167,7 +168,7 @@ def offset_ms_at(faults: Sequence[SimFault], source: str, t_s: float) -> float:
     return sum(f.offset_ms for f in _mine(faults, source, "clock_offset") if t_s >= f.at_s)
 
 
-class GloveRelay:
+class GloveRelay(SimThread):
     """A lossy UDP hop between the glove simulator and the glove driver.
 
     Binds ``127.0.0.1:0`` (``port`` after ``start()``) and forwards every datagram to
@@ -188,31 +189,20 @@ class GloveRelay:
         self.faults = tuple(faults)
         self.clock = clock
         self.source = source
+        super().__init__("teledex-sim-glove-relay")
         self._rng = random.Random(seed)
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self.port = 0
         self.counters: Counter[str] = Counter()
 
-    def start(self) -> GloveRelay:
-        if self._thread is not None:
-            return self
+    def _open_io(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(0.05)
         self._sock = sock
         self.port = sock.getsockname()[1]
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="teledex-sim-glove-relay", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _close_io(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
